@@ -1,0 +1,50 @@
+"""Seeded colour and texture choices, so objects of a category look varied but plausible."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mjx_iad.objects.builder import MaterialSpec, ObjectBuilder
+
+WOODS = [(0.62, 0.45, 0.28), (0.45, 0.30, 0.18), (0.78, 0.62, 0.42), (0.35, 0.22, 0.14), (0.70, 0.55, 0.38)]
+PAINTS = [(0.92, 0.92, 0.90), (0.80, 0.82, 0.85), (0.30, 0.33, 0.38), (0.55, 0.65, 0.72), (0.72, 0.30, 0.25),
+          (0.35, 0.50, 0.38), (0.85, 0.78, 0.60), (0.15, 0.15, 0.17)]
+METALS = [(0.75, 0.75, 0.78), (0.55, 0.56, 0.58), (0.82, 0.72, 0.45), (0.25, 0.25, 0.27)]
+PLASTICS = [(0.95, 0.95, 0.95), (0.12, 0.12, 0.13), (0.85, 0.20, 0.20), (0.20, 0.40, 0.80), (0.30, 0.70, 0.45),
+            (0.95, 0.75, 0.20)]
+
+
+def _pick(rng: np.random.Generator, options) -> tuple[float, float, float]:
+    c = np.asarray(options[int(rng.integers(len(options)))], float)
+    return tuple(np.clip(c * rng.uniform(0.9, 1.1), 0, 1))
+
+
+def furniture(b: ObjectBuilder, rng: np.random.Generator) -> tuple[MaterialSpec, ...]:
+    """(body, front, inner, handle) materials: wood or painted carcass, contrasting fronts."""
+    seed = int(rng.integers(1 << 30))
+    if rng.random() < 0.6:
+        body = b.material("body", _pick(rng, WOODS), "wood", seed)
+    else:
+        body = b.material("body", _pick(rng, PAINTS), "noise", seed)
+    front = b.material("front", _pick(rng, WOODS + PAINTS), rng.choice(["wood", "noise", "speckle"]), seed + 1)
+    inner = b.material("inner", _pick(rng, PAINTS), "speckle", seed + 2)
+    handle = b.material("handle", _pick(rng, METALS), "metal", seed + 3)
+    return body, front, inner, handle
+
+
+def appliance(b: ObjectBuilder, rng: np.random.Generator) -> tuple[MaterialSpec, ...]:
+    """(shell, front, inner, trim) materials: metal or enamel shells, dark glass/plastic trims."""
+    seed = int(rng.integers(1 << 30))
+    shell = b.material("shell", _pick(rng, METALS + PAINTS[:3]), rng.choice(["metal", "noise"]), seed)
+    front = b.material("front", _pick(rng, METALS + PAINTS), rng.choice(["metal", "noise", "speckle"]), seed + 1)
+    inner = b.material("inner", _pick(rng, PAINTS), "speckle", seed + 2)
+    trim = b.material("trim", _pick(rng, PLASTICS[:2] + METALS[3:]), "noise", seed + 3)
+    return shell, front, inner, trim
+
+
+def plastic(b: ObjectBuilder, rng: np.random.Generator, name: str = "plastic") -> MaterialSpec:
+    return b.material(name, _pick(rng, PLASTICS), rng.choice(["noise", "speckle"]), int(rng.integers(1 << 30)))
+
+
+def metal(b: ObjectBuilder, rng: np.random.Generator, name: str = "metal") -> MaterialSpec:
+    return b.material(name, _pick(rng, METALS), "metal", int(rng.integers(1 << 30)))
