@@ -278,6 +278,15 @@ def _safe(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]", "_", name)
 
 
+def _primitive_size(g: Geometry) -> str:
+    """MJCF size of a URDF primitive (half extents; radius and half length)."""
+    if g.kind == "box":
+        return _vec(np.asarray(g.size) / 2)
+    if g.kind == "cylinder":
+        return _vec([g.radius, g.length / 2])
+    return _num(g.radius)
+
+
 def _material(assets: _Assets, rgba, texture_png: bytes | None, texture_key: str | None) -> str:
     key = (tuple(round(c, 4) for c in rgba), texture_key)
     if key not in assets.materials:
@@ -299,8 +308,7 @@ def _write_visuals(robot, plan: BodyPlan, body: ET.Element, cache, assets: _Asse
             g = vis.geometry
             urdf_mat = robot.material(vis.material) if vis.material else None
             rgba = urdf_mat.rgba if urdf_mat is not None and urdf_mat.rgba is not None else M.DEFAULT_RGBA
-            size = {"box": lambda: _vec(np.asarray(g.size) / 2), "cylinder": lambda: _vec([g.radius, g.length / 2]),
-                    "sphere": lambda: _num(g.radius)}[g.kind]()
+            size = _primitive_size(g)
             ET.SubElement(body, "geom", name=base, type=g.kind, size=size, material=_material(assets, rgba, None, None),
                           **{"class": "visual"}, **pose)
             count += 1
@@ -351,8 +359,7 @@ def _write_collisions(robot, plan: BodyPlan, body: ET.Element, cache, assets: _A
         pose = col.origin.matrix()
         g = col.geometry
         if g.kind != "mesh":
-            size = {"box": lambda: _vec(np.asarray(g.size) / 2), "cylinder": lambda: _vec([g.radius, g.length / 2]),
-                    "sphere": lambda: _num(g.radius)}[g.kind]()
+            size = _primitive_size(g)
             ET.SubElement(body, "geom", name=name, type=g.kind, size=size, **{"class": "collision"}, **_pose_attrs(pose))
             count += 1
             continue
