@@ -110,11 +110,38 @@ def load_mesh_parts(path: str | Path, scale=(1.0, 1.0, 1.0), *, element: str | N
             uv, png = None, None
         parts.append(MeshPart(vertices, faces, None if uv is None else np.asarray(uv, dtype=np.float64),
                               rgba, png, str(name)))
+    parts = drop_duplicate_faces(parts)
     if not parts:
         raise InputError(path, element, "mesh has no triangles", "re-export the mesh with faces")
     if not all(np.isfinite(p.vertices).all() for p in parts):
         raise InputError(path, element, "mesh has non-finite vertex coordinates", "re-export the mesh")
     return parts
+
+
+def drop_duplicate_faces(parts: list[MeshPart], decimals: int = 6) -> list[MeshPart]:
+    """Remove triangles that repeat another triangle's corners (in any order or winding).
+
+    PartNet-Mobility makes surfaces double-sided by repeating every face reversed under a second,
+    untextured material. A renderer z-fights the copies; sampled point colours would be half white.
+    Textured pieces are kept first, so the copy that survives carries the texture.
+    """
+    seen: set[bytes] = set()
+    order = sorted(range(len(parts)), key=lambda i: parts[i].texture_png is None)  # stable: textured first
+    kept: dict[int, MeshPart] = {}
+    for i in order:
+        p = parts[i]
+        corners = np.round(p.vertices[p.faces], decimals)  # (F, 3, 3)
+        keys = np.sort(corners.view([("", corners.dtype)] * 3).reshape(len(p.faces), 3), axis=1)
+        mask = np.ones(len(p.faces), bool)
+        for f, key in enumerate(keys):
+            k = key.tobytes()
+            if k in seen:
+                mask[f] = False
+            else:
+                seen.add(k)
+        if mask.any():
+            kept[i] = p if mask.all() else MeshPart(p.vertices, p.faces[mask], p.uv, p.rgba, p.texture_png, p.name)
+    return [kept[i] for i in range(len(parts)) if i in kept]
 
 
 def write_obj(path: str | Path, vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray | None = None) -> None:

@@ -88,6 +88,17 @@ def make_texture(kind: str, rgb: tuple[float, float, float], seed: int, size: in
     elif kind == "speckle":
         dots = (rng.random((size, size)) > 0.97).astype(float)
         shade = 0.9 + 0.15 * (n1 - 0.5) - 0.35 * dots
+    elif kind == "fabric":  # woven threads
+        yy, xx = np.mgrid[0:size, 0:size]
+        weave = 0.5 + 0.5 * np.sin(2 * math.pi * xx / 4) * np.sin(2 * math.pi * yy / 4)
+        shade = 0.78 + 0.18 * weave + 0.2 * (n1 - 0.5) + 0.06 * (rng.random((size, size)) - 0.5)
+    elif kind == "glass":  # dark, with soft diagonal reflections
+        yy, xx = np.mgrid[0:size, 0:size] / size
+        streak = np.sin(2 * math.pi * (2 * (xx + yy) + 0.6 * n1)) * 0.5 + 0.5
+        shade = 0.7 + 0.35 * streak**4 + 0.15 * (n2 - 0.5)
+    elif kind == "cardboard":  # fibres and stains
+        fibre = _smooth_noise(rng, size, 64).mean(axis=1, keepdims=True)
+        shade = 0.82 + 0.25 * (fibre - 0.5) + 0.25 * (n1 - 0.5) + 0.1 * (n2 - 0.5)
     else:  # "noise"
         shade = 0.8 + 0.25 * (n1 - 0.5) + 0.2 * (n2 - 0.5)
     img = np.clip(base[None, None, :] * shade[..., None], 0, 1)
@@ -100,7 +111,7 @@ def make_texture(kind: str, rgb: tuple[float, float, float], seed: int, size: in
 class MaterialSpec:
     name: str
     rgb: tuple[float, float, float]
-    texture: str | None = None  # wood | metal | speckle | noise | None (plain colour)
+    texture: str | None = None  # wood | metal | speckle | noise | fabric | glass | cardboard | None (plain)
     seed: int = 0
     tile: float = 0.5  # metres of surface per texture repeat
 
@@ -230,6 +241,22 @@ class ObjectBuilder:
     def cylinder(self, link: str, center, radius, height, material: MaterialSpec, axis="z", segments=20) -> None:
         self.links[link].pieces.append(cylinder_piece(center, radius, height, material, axis, segments))
 
+    def add(self, link: str, piece: Piece) -> Piece:
+        """Append a ready-made :class:`Piece` (e.g. from :func:`lathe_piece`) to ``link``."""
+        self.links[link].pieces.append(piece)
+        return piece
+
+    def lathe(self, link: str, center, profile, material: MaterialSpec, segments: int = 24, scale=(1.0, 1.0),
+              rot=None, arc: float = 2 * math.pi) -> Piece:
+        return self.add(link, lathe_piece(center, profile, material, segments, scale, rot, arc))
+
+    def prism(self, link: str, center, polygon, height: float, material: MaterialSpec, rot=None) -> Piece:
+        return self.add(link, prism_piece(center, polygon, height, material, rot))
+
+    def tube(self, link: str, points, radius: float, material: MaterialSpec, segments: int = 10,
+             caps: bool = True) -> Piece:
+        return self.add(link, tube_piece(points, radius, material, segments, caps))
+
     # -- joints ---------------------------------------------------------------------------------
     def joint(self, type: str, parent: str, child: str, anchor=(0, 0, 0), axis=(0, 0, 1), lower=0.0, upper=0.0,
               damping: float | None = None) -> JointSpec:
@@ -321,3 +348,145 @@ def _write_link_obj(folder: Path, name: str, pieces: list[Piece], materials: dic
         mtl.append("")
     (folder / f"{name}.obj").write_text("\n".join(lines) + "\n")
     (folder / f"{name}.mtl").write_text("\n".join(mtl))
+
+
+# ---------------------------------------------------------------------------------------------
+# More primitive meshes (additions): revolved profiles, extruded polygons, swept tubes
+# ---------------------------------------------------------------------------------------------
+
+
+def lathe_piece(center, profile, material: MaterialSpec, segments: int = 24, scale=(1.0, 1.0), rot=None,
+                arc: float = 2 * math.pi) -> Piece:
+    """A surface of revolution: ``profile`` is a list of (r, h) points revolved about the local z axis.
+
+    Walk the profile counter-clockwise around the solid's cross-section in the (r, h) plane (solid on
+    the left, e.g. up the outside of a cup, down the inside, in across the floor) and the triangles
+    face outward. Points with r = 0 close the surface with a triangle fan. ``scale`` stretches the
+    local x / y radii (an elliptical bowl), ``rot`` turns local z onto another axis, ``arc`` < 2 pi
+    revolves only part way (the cut faces are left open). UVs: arc length x profile length / tile.
+    """
+    prof = np.asarray(profile, float)
+    ncol = segments + 1  # the seam column is duplicated so UVs do not wrap
+    ang = np.linspace(0.0, arc, ncol)
+    cos, sin = np.cos(ang), np.sin(ang)
+    sx, sy = float(scale[0]), float(scale[1])
+    seg_len = np.linalg.norm(np.diff(prof, axis=0), axis=1)
+    vcoord = np.concatenate([[0.0], np.cumsum(seg_len)])
+    rmax = max(float(prof[:, 0].max()), 1e-6)
+    verts, uvs, faces = [], [], []
+    ring_start = []
+    for (r, h), v in zip(prof, vcoord, strict=True):
+        ring_start.append(len(verts))
+        if r <= 1e-9:  # one pole vertex
+            verts.append((0.0, 0.0, h))
+            uvs.append((0.5 * arc * rmax, v))
+        else:
+            for c, s, a in zip(cos, sin, ang, strict=True):
+                verts.append((sx * r * c, sy * r * s, h))
+                uvs.append((a * rmax, v))
+    for i in range(len(prof) - 1):
+        pole_a, pole_b = prof[i, 0] <= 1e-9, prof[i + 1, 0] <= 1e-9
+        a0, b0 = ring_start[i], ring_start[i + 1]
+        for j in range(segments):
+            if pole_a and pole_b:
+                break
+            if pole_a:
+                faces.append((a0, b0 + j + 1, b0 + j))
+            elif pole_b:
+                faces.append((a0 + j, a0 + j + 1, b0))
+            else:
+                faces += [(a0 + j, a0 + j + 1, b0 + j + 1), (a0 + j, b0 + j + 1, b0 + j)]
+    rot_m = np.eye(3) if rot is None else np.asarray(rot, float)
+    v = np.asarray(verts, float) @ rot_m.T + np.asarray(center, float)
+    return Piece(material.name, v, np.asarray(faces, int), np.asarray(uvs, float) / material.tile)
+
+
+def prism_piece(center, polygon, height: float, material: MaterialSpec, rot=None) -> Piece:
+    """A convex polygon (local x, y; counter-clockwise) extruded along local z over ``height``, centred."""
+    poly = np.asarray(polygon, float)
+    n = len(poly)
+    if np.sum(poly[:, 0] * np.roll(poly[:, 1], -1) - np.roll(poly[:, 0], -1) * poly[:, 1]) < 0:
+        poly = poly[::-1]  # make it counter-clockwise
+    h = height / 2
+    verts, faces, uvs = [], [], []
+    rot_m = np.eye(3) if rot is None else np.asarray(rot, float)
+    for z, flip in ((-h, True), (h, False)):  # caps: fans
+        base = len(verts)
+        pts = np.column_stack([poly, np.full(n, z)])
+        verts += list(pts)
+        uvs += list(poly / material.tile)
+        for k in range(1, n - 1):
+            faces.append((base, base + k + 1, base + k) if flip else (base, base + k, base + k + 1))
+    perim = 0.0
+    for k in range(n):  # sides: one quad each (flat shaded)
+        p, q = poly[k], poly[(k + 1) % n]
+        length = float(np.linalg.norm(q - p))
+        base = len(verts)
+        verts += [(*p, -h), (*q, -h), (*q, h), (*p, h)]
+        uvs += [(perim, -h), (perim + length, -h), (perim + length, h), (perim, h)]
+        faces += [(base, base + 1, base + 2), (base, base + 2, base + 3)]
+        perim += length
+    v = np.asarray(verts, float) @ rot_m.T + np.asarray(center, float)
+    uv = np.asarray(uvs, float)
+    uv[2 * n:] /= material.tile
+    return Piece(material.name, v, np.asarray(faces, int), uv)
+
+
+def rounded_rect(width: float, height: float, radius: float, corner_segments: int = 4) -> np.ndarray:
+    """(N, 2) counter-clockwise outline of a ``width`` x ``height`` rectangle with rounded corners."""
+    radius = min(radius, 0.5 * min(width, height) - 1e-6)
+    if radius <= 1e-6:
+        w, h = width / 2, height / 2
+        return np.array([(-w, -h), (w, -h), (w, h), (-w, h)])
+    cx, cy = width / 2 - radius, height / 2 - radius
+    pts = []
+    for k, (sx, sy) in enumerate(((1, 1), (-1, 1), (-1, -1), (1, -1))):
+        for a in np.linspace(0, math.pi / 2, corner_segments + 1):
+            t = a + k * math.pi / 2
+            pts.append((sx * cx + radius * math.cos(t), sy * cy + radius * math.sin(t)))
+    return np.array(pts)
+
+
+def tube_piece(points, radius: float, material: MaterialSpec, segments: int = 10, caps: bool = True) -> Piece:
+    """A round tube of ``radius`` swept along a polyline (world points), capped at both ends."""
+    pts = np.asarray(points, float)
+    n = len(pts)
+    tangents = np.zeros_like(pts)
+    tangents[0] = pts[1] - pts[0]
+    tangents[-1] = pts[-1] - pts[-2]
+    for i in range(1, n - 1):
+        a = pts[i] - pts[i - 1]
+        b = pts[i + 1] - pts[i]
+        tangents[i] = a / np.linalg.norm(a) + b / np.linalg.norm(b)
+    tangents /= np.linalg.norm(tangents, axis=1, keepdims=True)
+    ref = np.array([0.0, 0.0, 1.0]) if abs(tangents[0][2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    normal = np.cross(tangents[0], ref)
+    normal /= np.linalg.norm(normal)
+    ang = np.linspace(0, 2 * math.pi, segments + 1)
+    verts, uvs, faces = [], [], []
+    dist = 0.0
+    for i in range(n):
+        if i > 0:
+            dist += float(np.linalg.norm(pts[i] - pts[i - 1]))
+            normal = normal - tangents[i] * (normal @ tangents[i])  # parallel transport
+            normal /= np.linalg.norm(normal)
+        binormal = np.cross(tangents[i], normal)
+        for a in ang:
+            verts.append(pts[i] + radius * (math.cos(a) * normal + math.sin(a) * binormal))
+            uvs.append((a * radius, dist))
+    m = segments + 1
+    for i in range(n - 1):
+        for j in range(segments):
+            a, b = i * m + j, i * m + j + 1
+            c, d = a + m, b + m
+            faces += [(a, b, d), (a, d, c)]
+    if caps:
+        for i, sign in ((0, -1.0), (n - 1, 1.0)):
+            centre = len(verts)
+            verts.append(pts[i])
+            uvs.append((0.0, 0.0))
+            for j in range(segments):
+                a, b = i * m + j, i * m + j + 1
+                faces.append((centre, b, a) if sign < 0 else (centre, a, b))
+    return Piece(material.name, np.asarray(verts, float), np.asarray(faces, int), np.asarray(uvs, float) / material.tile)
+

@@ -48,3 +48,54 @@ def plastic(b: ObjectBuilder, rng: np.random.Generator, name: str = "plastic") -
 
 def metal(b: ObjectBuilder, rng: np.random.Generator, name: str = "metal") -> MaterialSpec:
     return b.material(name, _pick(rng, METALS), "metal", int(rng.integers(1 << 30)))
+
+
+# -- more families (additions) -----------------------------------------------------------------
+CERAMICS = [(0.96, 0.96, 0.94), (0.92, 0.90, 0.85), (0.88, 0.90, 0.92), (0.80, 0.84, 0.80)]
+FABRICS = [(0.20, 0.25, 0.45), (0.55, 0.15, 0.15), (0.25, 0.25, 0.27), (0.40, 0.45, 0.30), (0.60, 0.50, 0.35)]
+GLASSES = [(0.20, 0.26, 0.30), (0.12, 0.14, 0.16), (0.30, 0.40, 0.45), (0.22, 0.30, 0.26)]
+CARDBOARDS = [(0.72, 0.56, 0.38), (0.66, 0.50, 0.33), (0.80, 0.68, 0.50), (0.90, 0.88, 0.84)]
+
+
+def color(rng: np.random.Generator, options) -> tuple[float, float, float]:
+    """A colour from ``options`` with a small random brightness change."""
+    return _pick(rng, options)
+
+
+def _seed(rng: np.random.Generator) -> int:
+    return int(rng.integers(1 << 30))
+
+
+def wood(b: ObjectBuilder, rng: np.random.Generator, name: str = "wood") -> MaterialSpec:
+    return b.material(name, _pick(rng, WOODS), "wood", _seed(rng))
+
+
+def paint(b: ObjectBuilder, rng: np.random.Generator, name: str = "paint", options=None) -> MaterialSpec:
+    return b.material(name, _pick(rng, PAINTS if options is None else options), rng.choice(["noise", "speckle"]),
+                      _seed(rng))
+
+
+def glass(b: ObjectBuilder, rng: np.random.Generator, name: str = "glass") -> MaterialSpec:
+    """Dark tinted glass (windows, oven and microwave doors, screens) with reflections for optical flow."""
+    return b.material(name, _pick(rng, GLASSES), "glass", _seed(rng))
+
+
+def ceramic(b: ObjectBuilder, rng: np.random.Generator, name: str = "ceramic") -> MaterialSpec:
+    return b.material(name, _pick(rng, CERAMICS), "speckle", _seed(rng))
+
+
+def fabric(b: ObjectBuilder, rng: np.random.Generator, name: str = "fabric") -> MaterialSpec:
+    return b.material(name, _pick(rng, FABRICS), "fabric", _seed(rng), tile=0.3)
+
+
+def cardboard(b: ObjectBuilder, rng: np.random.Generator, name: str = "cardboard") -> MaterialSpec:
+    return b.material(name, _pick(rng, CARDBOARDS), "cardboard", _seed(rng))
+
+
+def rubber(b: ObjectBuilder, rng: np.random.Generator, name: str = "rubber") -> MaterialSpec:
+    return b.material(name, _pick(rng, [(0.10, 0.10, 0.11), (0.22, 0.22, 0.24)]), "noise", _seed(rng))
+
+
+def accent(b: ObjectBuilder, rng: np.random.Generator, name: str = "accent") -> MaterialSpec:
+    """A bright plastic for buttons, knobs and pointers that should stand out."""
+    return b.material(name, _pick(rng, PLASTICS), "noise", _seed(rng))

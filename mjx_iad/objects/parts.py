@@ -108,3 +108,98 @@ def door(b: ObjectBuilder, parent: str, name: str, lo, hi, hinge: str, mat: Mate
     elif handle == "knob":
         knob(b, name, hc, 0.02, 0.03, handle_mat, outward=outward)
     b.joint(joint_type, parent, name, anchor=anchor, axis=axis, lower=0.0, upper=max_angle, damping=damping)
+
+
+# -- more parts (additions) --------------------------------------------------------------------
+GAP = 0.004  # clearance between a moving part and its neighbours at rest
+
+
+def arc_points(center, radius: float, a0: float, a1: float, n: int, u=(1.0, 0.0, 0.0), v=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """(n, 3) points center + radius (cos a u + sin a v) for a from a0 to a1."""
+    a = np.linspace(a0, a1, n)
+    return (np.asarray(center, float) + radius * (np.cos(a)[:, None] * np.asarray(u, float)
+                                                  + np.sin(a)[:, None] * np.asarray(v, float)))
+
+
+def panel_frame(b: ObjectBuilder, link: str, lo, hi, normal: int, border: float, mat: MaterialSpec) -> None:
+    """A rectangular frame of four bars filling the box ``lo``..``hi`` with its opening along axis ``normal``."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    a, c = [i for i in range(3) if i != normal]
+    for axis, other in ((a, c), (c, a)):
+        for side in (0, 1):
+            plo, phi = lo.copy(), hi.copy()
+            if side == 0:
+                phi[axis] = lo[axis] + border
+            else:
+                plo[axis] = hi[axis] - border
+            if axis == c:  # the second pair stops at the first pair's bars
+                plo[other], phi[other] = lo[other] + border, hi[other] - border
+            b.box(link, (plo + phi) / 2, phi - plo, mat)
+
+
+def revolute(b: ObjectBuilder, parent: str, child: str, anchor, axis, panel_center, outward, upper: float,
+             lower: float = 0.0, damping: float | None = None, type: str = "revolute"):
+    """A hinge whose positive angles move ``panel_center`` towards ``outward`` (see :func:`hinge_sign`)."""
+    return b.joint(type, parent, child, anchor=anchor, axis=hinge_sign(anchor, axis, panel_center, outward),
+                   lower=lower, upper=upper, damping=damping)
+
+
+def pointer_knob(b: ObjectBuilder, link: str, center, radius: float, depth: float, mat: MaterialSpec,
+                 mark: MaterialSpec, outward=FRONT, up=(0.0, 0.0, 1.0), segments: int = 20) -> None:
+    """A round knob standing on ``center`` (a surface point) with a raised pointer bar, so turning shows."""
+    center, outward, up = np.asarray(center, float), np.asarray(outward, float), np.asarray(up, float)
+    b.cylinder(link, center + outward * depth * 0.15, radius * 1.12, depth * 0.3, mat, axis=outward,
+               segments=segments)  # skirt
+    b.cylinder(link, center + outward * depth / 2, radius, depth, mat, axis=outward, segments=segments)
+    n = int(np.argmax(np.abs(outward)))
+    size = np.full(3, radius * 0.3)
+    size[n] = depth * 0.35
+    u = int(np.argmax(np.abs(up)))
+    size[u] = radius * 1.1
+    b.box(link, center + outward * (depth + size[n] / 2 - 0.002) + up * radius * 0.4, size, mark)
+
+
+def knob_part(b: ObjectBuilder, parent: str, name: str, center, radius: float, depth: float, mat: MaterialSpec,
+              mark: MaterialSpec, outward=FRONT, label: str = "knob", damping: float | None = None,
+              joint_type: str = "continuous", upper: float = 0.0, up=(0.0, 0.0, 1.0)) -> None:
+    """A turning knob as its own link: continuous (or revolute up to ``upper``) about ``outward``."""
+    b.link(name, label)
+    pointer_knob(b, name, np.asarray(center, float) + np.asarray(outward, float) * 0.002, radius, depth, mat, mark,
+                 outward, up)
+    axis = -np.asarray(outward, float)  # positive = clockwise as seen from the front, like a dial
+    b.joint(joint_type, parent, name, anchor=center, axis=axis, lower=0.0, upper=upper, damping=damping)
+
+
+def push_button(b: ObjectBuilder, parent: str, name: str, center, size, mat: MaterialSpec, travel: float,
+                outward=FRONT, label: str = "button", damping: float | None = None, round: bool = False) -> None:
+    """A button on a surface point ``center``: its own link, pressed by positive prismatic travel (inward)."""
+    center, outward = np.asarray(center, float), np.asarray(outward, float)
+    n = int(np.argmax(np.abs(outward)))
+    size = np.asarray(size, float)
+    b.link(name, label)
+    c = center + outward * (size[n] / 2 + 0.001)
+    if round:
+        b.cylinder(name, c, 0.5 * min(s for i, s in enumerate(size) if i != n), size[n], mat, axis=outward,
+                   segments=14)
+    else:
+        b.box(name, c, size, mat)
+    b.joint("prismatic", parent, name, anchor=center, axis=-outward, lower=0.0, upper=travel, damping=damping)
+
+
+def lever_handle(b: ObjectBuilder, link: str, center, length: float, mat: MaterialSpec, outward=FRONT,
+                 along=(0.0, 1.0, 0.0), radius: float = 0.012, standoff: float = 0.05) -> None:
+    """A door lever: a round rose on the surface, a neck, and a bar pointing ``along``."""
+    center, outward, along = np.asarray(center, float), np.asarray(outward, float), np.asarray(along, float)
+    b.cylinder(link, center + outward * 0.006, radius * 2.8, 0.012, mat, axis=outward, segments=16)
+    b.cylinder(link, center + outward * standoff / 2, radius * 1.2, standoff, mat, axis=outward, segments=12)
+    b.tube(link, [center + outward * standoff, center + outward * standoff + along * length * 0.85,
+                  center + outward * standoff * 0.7 + along * length], radius, mat, segments=10)
+
+
+def hinge_barrels(b: ObjectBuilder, link: str, anchor, axis, length: float, radius: float, mat: MaterialSpec,
+                  count: int = 2) -> None:
+    """Visible hinge knuckles spread along a hinge line (decoration on the fixed side)."""
+    anchor, axis = np.asarray(anchor, float), np.asarray(axis, float) / np.linalg.norm(axis)
+    for k in range(count):
+        s = (k + 0.5) / count - 0.5 if count > 1 else 0.0
+        b.cylinder(link, anchor + axis * s * length * 0.8, radius, length / (3 * count), mat, axis=axis, segments=10)

@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from mjx_iad.objects.builder import ObjectBuilder
+from mjx_iad.objects.devices import laptop, phone, stapler, switch
 from mjx_iad.objects.storage import storage_furniture
 
 TRAIN_CATEGORIES = ("StorageFurniture", "Window", "TrashCan", "Laptop", "Refrigerator", "Toilet", "Kettle",
@@ -14,6 +15,10 @@ TEST_CATEGORIES = ("Table", "Dishwasher", "Safe", "Door", "KitchenPot", "Oven", 
 
 GENERATORS: dict[str, Callable[[int], ObjectBuilder]] = {
     "StorageFurniture": storage_furniture,
+    "Laptop": laptop,
+    "Phone": phone,
+    "Switch": switch,
+    "Stapler": stapler,
 }
 
 

@@ -11,6 +11,7 @@ Conventions (used by every module that touches pixels or camera-frame points):
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import jax
@@ -29,7 +30,7 @@ class CameraConfig:
     @property
     def focal(self) -> float:
         """Focal length in pixels (square pixels, principal point at the image centre)."""
-        return 0.5 * self.height / float(jnp.tan(jnp.deg2rad(self.fovy) / 2))
+        return 0.5 * self.height / math.tan(math.radians(self.fovy) / 2)
 
 
 def eye_position(center: jax.Array, distance, azimuth_deg, altitude_deg) -> jax.Array:
