@@ -59,6 +59,7 @@ class ObjectLibrary:
     ipos: jax.Array  # (O, K, 3) composite COM in the part body frame
     iquat: jax.Array  # (O, K, 4) principal axes in the part body frame
     inertia: jax.Array  # (O, K, 3) principal moments, kg m^2
+    invweight: jax.Array  # (O, K, 2) MuJoCo body_invweight0 of the part body (constraint scaling)
     # template slots (S per part, in TemplateConfig order)
     slot_active: jax.Array  # (O, K, S) bool
     slot_pos: jax.Array  # (O, K, S, 3) joint anchor in the part body frame
@@ -69,6 +70,7 @@ class ObjectLibrary:
     slot_damping: jax.Array  # (O, K, S)
     slot_frictionloss: jax.Array  # (O, K, S)
     slot_armature: jax.Array  # (O, K, S)
+    slot_invweight: jax.Array  # (O, K, S) MuJoCo dof_invweight0 (limit constraint scaling)
     primary_slot: jax.Array  # (O, K) int32: the slot whose range defines end states and success
     category: jax.Array  # (O,) int32 index into LibraryMeta.categories
 
@@ -97,6 +99,7 @@ class _Part:
     ipos: np.ndarray
     iquat: np.ndarray
     inertia: np.ndarray
+    invweight: np.ndarray
     slots: dict[int, dict]  # slot -> joint fields
     primary: int
 
@@ -157,10 +160,11 @@ def _parts(m: mujoco.MjModel, d: mujoco.MjData, tcfg: TemplateConfig, where: str
             slots[s] = {"pos": m.jnt_pos[j].copy(), "axis": m.jnt_axis[j] / np.linalg.norm(m.jnt_axis[j]),
                         "range": rng, "limited": limited, "rest": float(d.qpos[m.jnt_qposadr[j]]),
                         "damping": float(m.dof_damping[dof]), "frictionloss": float(m.dof_frictionloss[dof]),
-                        "armature": float(m.dof_armature[dof])}
+                        "armature": float(m.dof_armature[dof]), "invweight": float(m.dof_invweight0[dof])}
             spans[s] = (rng[1] - rng[0]) if limited else 2 * np.pi
         primary = max(spans, key=spans.get)
-        parts.append(_Part(b, sub, (pos0, quat0), mass, ipos, iquat, inertia, slots, primary))
+        parts.append(_Part(b, sub, (pos0, quat0), mass, ipos, iquat, inertia, m.body_invweight0[b].copy(), slots,
+                           primary))
     return parts
 
 
@@ -218,11 +222,13 @@ def build_library(folders: list[str | Path], cfg: LibraryConfig = LibraryConfig(
         "frame0_pos": z((n, k, 3), np.float32), "frame0_quat": np.tile(np.float32([1, 0, 0, 0]), (n, k, 1)),
         "mass": np.ones((n, k), np.float32), "ipos": z((n, k, 3), np.float32),
         "iquat": np.tile(np.float32([1, 0, 0, 0]), (n, k, 1)), "inertia": np.ones((n, k, 3), np.float32),
+        "invweight": np.ones((n, k, 2), np.float32),
         "slot_active": z((n, k, s), bool), "slot_pos": z((n, k, s, 3), np.float32),
         "slot_axis": np.tile(np.float32([0, 0, 1]), (n, k, s, 1)), "slot_range": z((n, k, s, 2), np.float32),
         "slot_limited": np.ones((n, k, s), bool), "slot_rest": z((n, k, s), np.float32),
         "slot_damping": z((n, k, s), np.float32), "slot_frictionloss": z((n, k, s), np.float32),
-        "slot_armature": z((n, k, s), np.float32), "primary_slot": z((n, k), np.int32),
+        "slot_armature": z((n, k, s), np.float32), "slot_invweight": np.ones((n, k, s), np.float32),
+        "primary_slot": z((n, k), np.int32),
         "category": np.array([cats.index(o["category"]) for o in objs], np.int32),
     }
     for i, o in enumerate(objs):
@@ -232,6 +238,7 @@ def build_library(folders: list[str | Path], cfg: LibraryConfig = LibraryConfig(
             a["part_subtree"][i, j, [b - 1 for b in p.subtree]] = True
             a["frame0_pos"][i, j], a["frame0_quat"][i, j] = p.frame0
             a["mass"][i, j], a["ipos"][i, j], a["iquat"][i, j], a["inertia"][i, j] = p.mass, p.ipos, p.iquat, p.inertia
+            a["invweight"][i, j] = p.invweight
             a["primary_slot"][i, j] = p.primary
             for sl, f in p.slots.items():
                 a["slot_active"][i, j, sl] = True
@@ -241,6 +248,7 @@ def build_library(folders: list[str | Path], cfg: LibraryConfig = LibraryConfig(
                 a["slot_damping"][i, j, sl] = f["damping"]
                 a["slot_frictionloss"][i, j, sl] = f["frictionloss"]
                 a["slot_armature"][i, j, sl] = f["armature"]
+                a["slot_invweight"][i, j, sl] = f["invweight"]
     meta = LibraryMeta([o["name"] for o in objs], [o["path"] for o in objs], cats,
                        [o["part_links"] for o in objs], [o["body_names"] for o in objs])
     return ObjectLibrary(**a), meta

@@ -1,62 +1,182 @@
 """The suction gripper: a mocap body welded to the part at the contact point, with a bounded force.
 
-One set of parameters (:class:`SuctionConfig`) drives both the MJX engine and the C MuJoCo
-reference, so the two simulate the same thing. Frames: world, metres, radians, newtons.
+One set of parameters (:class:`SuctionConfig`) and one set of formulas drive both the MJX engine
+(:func:`rollout`) and the C MuJoCo reference (:mod:`mjx_iad.sim.cpu`). The formulas take an array
+module ``xp`` (numpy or jax.numpy) so both paths run the same arithmetic. Frames: world, metres,
+radians, newtons, seconds. Measurements behind every default: ``bench/RESULTS.md`` and
+``docs/engine.md`` (physics fidelity study).
 
-The action (paper, section 4.2): the gripper starts at the contact point p, its z axis along the
-inward surface normal; the weld is activated; the gripper moves ``distance`` metres along u in
-``move_steps`` steps, then holds for ``settle_steps``.
+The action (paper, section 4.2): the gripper starts at the contact point p with its z axis along
+the inward surface normal; the weld is activated; the commanded gripper position g moves
+``distance`` along u over ``move_steps`` steps, then holds for ``settle_steps``.
+
+Bounded force ("leash with velocity feed-forward"). The weld is made very soft (solimp 0.01), so
+it acts as a near-explicit spring-damper between the mocap and the part with model-known gains Gs
+(N/m) and B (N s/m). Each step we compute the force of an ideal cup spring-damper between the
+commanded gripper g and the contact point c, clip it to ``max_force``, and place the mocap where
+the weld applies exactly that force. The cup detaches (for good) when g is more than ``stretch``
+from c. MuJoCo's weld damping acts on the part's absolute velocity (mocaps have no velocity), hence
+the feed-forward term B v_c.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import jax
 import jax.numpy as jnp
+from flax import struct
+from mujoco import mjx
 
 from mjx_iad import geometry as G
+from mjx_iad.sim.kinematics import chain_pose, point_velocity
 
 
 @dataclass(frozen=True)
 class SuctionConfig:
     distance: float = 0.18  # metres along u (paper)
-    move_steps: int = 30
-    settle_steps: int = 10
-    timestep: float = 0.01  # seconds
-    # Weld (the cup): soft enough to be a compliant cup, stiff enough to drag the part along.
-    weld_solref: tuple[float, float] = (0.05, 1.0)
-    weld_solimp: tuple[float, float, float, float, float] = (0.5, 0.7, 0.01, 0.5, 2.0)
-    torquescale: float = 0.05  # small: a cup transmits little torque
-    # Joint limits: near-hard, so that normal parts stay inside their range.
-    limit_solref: tuple[float, float] = (0.02, 1.0)
-    limit_solimp: tuple[float, float, float, float, float] = (0.99, 0.999, 0.001, 0.5, 2.0)
-    max_force: float = 60.0  # newtons: the cup's holding force
+    move_steps: int = 40  # 0.4 s ramp
+    settle_steps: int = 10  # 0.1 s hold: short and fixed (a saturated cup keeps pulling while held)
+    timestep: float = 0.01  # seconds, Euler
+    iterations: int = 2  # Newton; one dof and a few rows converge in one step
+    ls_iterations: int = 4  # >= 4: 1-2 diverged to NaN in the study
+    # The weld (the cup): soft impedance makes its force model-predictable; timeconst >= 10 dt.
+    weld_solref: tuple[float, float] = (0.1, 1.0)
+    weld_solimp: tuple[float, float, float, float, float] = (0.01, 0.01, 0.01, 0.5, 2.0)
+    torquescale: float = 0.05  # a cup transmits little torque
+    # Joint limits: 0.95/0.99 (0.99/0.999 is too stiff for float32 MJX to match float64 C).
+    limit_solimp: tuple[float, float, float, float, float] = (0.95, 0.99, 0.001, 0.5, 2.0)
+    limit_timeconst: float = 0.02  # direct-mode limit solref, see limit_solref()
+    limit_margin: float = 1e-4  # fraction of the range: parts at a limit (or jammed) hold from step 0
+    speculative_margin: float = 1.5  # x velocity x dt: catch a limit crossing one step early
+    max_force: float = 50.0  # newtons: the cup's force bound
+    stretch: float = 0.15  # metres between commanded gripper and contact point before the cup lets go
     gravity: bool = False
-    iterations: int = 4  # solver iterations (Newton)
-    ls_iterations: int = 8
 
     @property
     def num_steps(self) -> int:
         return self.move_steps + self.settle_steps
 
 
-def gripper_path(p: jnp.ndarray, u: jnp.ndarray, cfg: SuctionConfig) -> jnp.ndarray:
-    """(T, 3) commanded gripper positions, world frame: a linear ramp from p to p + distance * u, then hold."""
-    s = jnp.minimum(jnp.arange(1, cfg.num_steps + 1) / cfg.move_steps, 1.0)  # (T,)
-    u = u / jnp.linalg.norm(u)
+# ---------------------------------------------------------------------------------------------
+# Formulas shared by MJX and C (xp = numpy or jax.numpy)
+# ---------------------------------------------------------------------------------------------
+
+
+def weld_gains(cfg: SuctionConfig, invweight):
+    """Spring gain Gs (N/m) and damping gain B (N s/m) of the weld's translational rows.
+
+    With impedance d (solimp dmin = dmax) and MuJoCo's R = (1 - d)/d * w, w = body_invweight0 of the
+    part (the mocap's is 0), the weld force on the part is Gs (mocap - c) - B v_c (for small d).
+    refsafe clamps the timeconst to >= 2 dt.
+    """
+    tc = max(cfg.weld_solref[0], 2 * cfg.timestep)
+    dr = cfg.weld_solref[1]
+    d = cfg.weld_solimp[1]
+    big_d = d / ((1 - d) * invweight)
+    return big_d * d / (d * d * tc * tc * dr * dr), big_d * 2 / (d * tc)
+
+
+def limit_solref(cfg: SuctionConfig, damping, invweight, xp=jnp):
+    """(..., 2) direct-mode limit solref compensating Euler's implicit damping.
+
+    MuJoCo's Euler step solves (M + dt D) qacc = f with constraint forces computed for M alone, so
+    a light, damped part's limit is (1 + dt d / m) times too weak; scaling the stiffness and damping
+    by rho = 1 + dt damping invweight0 restores it.
+    """
+    tc = max(cfg.limit_timeconst, 2 * cfg.timestep)
+    rho = 1 + cfg.timestep * damping * invweight
+    return xp.stack([-rho / tc**2, -2 * rho / tc], axis=-1)
+
+
+def joint_margin(cfg: SuctionConfig, q, qvel, lo, hi, xp=jnp):
+    """Per-joint limit margin: a base fraction of the range plus the distance it may cover towards
+    its nearer limit in one step (limits are otherwise detected one step late)."""
+    toward = xp.where(q - lo < hi - q, -qvel, qvel)
+    return cfg.limit_margin * (hi - lo) + cfg.speculative_margin * xp.maximum(0.0, toward) * cfg.timestep
+
+
+def cup_command(cfg: SuctionConfig, c, vc, g, vg, gains, active, mocap_prev, xp=jnp):
+    """Mocap position realising the bounded cup force, and the updated attachment flag.
+
+    c, vc: contact point and its velocity; g, vg: commanded gripper position and velocity (world).
+    """
+    gs, b = gains
+    f = gs * (g - c) + b * (vg - vc)  # ideal spring-damper between gripper and cup
+    norm = xp.sqrt(xp.sum(f * f, axis=-1, keepdims=True))
+    f = f * xp.minimum(1.0, cfg.max_force / xp.maximum(norm, 1e-9))
+    mocap = c + (f + b * vc) / gs
+    stretch = xp.sqrt(xp.sum((g - c) ** 2, axis=-1))
+    active = active & (stretch <= cfg.stretch)
+    return xp.where(active[..., None], mocap, mocap_prev), active
+
+
+def gripper_path(p, u, cfg: SuctionConfig, xp=jnp):
+    """(T, 3) commanded gripper positions: a linear ramp from p to p + distance * u, then hold."""
+    s = xp.minimum(xp.arange(1, cfg.num_steps + 1) / cfg.move_steps, 1.0)
+    u = u / xp.sqrt(xp.sum(u * u))
     return p + s[:, None] * cfg.distance * u
 
 
-def weld_eq_data(p: jnp.ndarray, normal: jnp.ndarray, body_pos: jnp.ndarray, body_quat: jnp.ndarray,
-                 torquescale: float) -> tuple[jnp.ndarray, jnp.ndarray]:
-    """Weld ``eq_data`` (11,) and the gripper quaternion for a contact at world point ``p``.
+def weld_eq_data(p, normal, body_pos, body_quat, torquescale: float):
+    """Weld ``eq_data[:11]`` and the gripper quaternion for a contact at world point ``p``.
 
-    Gripper = body1 (mocap, placed at p), part = body2 (world pose ``body_pos``, ``body_quat``).
-    Slots: [0:3] anchor in body2's frame, [3:6] the same point in body1's frame (0: the gripper is
-    at p), [6:10] relative quaternion with q_gripper * rel = q_part, [10] torquescale.
+    Gripper = body1 (mocap at p), part = body2 at world pose (``body_pos``, ``body_quat``): [0:3]
+    anchor in body2's frame, [3:6] the same point in body1's frame (0), [6:10] relative quaternion
+    with q_gripper * rel = q_part, [10] torquescale. Slot [11] is the compiler's and is kept.
     """
     q_grip = G.gripper_quat(normal)
-    r_b = G.quat_to_mat(body_quat)
-    anchor = r_b.T @ (p - body_pos)
+    anchor = G.quat_to_mat(body_quat).T @ (p - body_pos)
     rel = G.quat_mul(G.quat_conj(q_grip), body_quat)
     return jnp.concatenate([anchor, jnp.zeros(3), rel, jnp.array([torquescale])]), q_grip
+
+
+# ---------------------------------------------------------------------------------------------
+# MJX rollout of one environment (vmap it)
+# ---------------------------------------------------------------------------------------------
+
+
+@struct.dataclass
+class Rollout:
+    q: jax.Array  # (S,) final slot values
+    detached: jax.Array  # () bool: the cup let go before the end
+    peak_force: jax.Array  # () N, largest force the cup applied to the part
+    q_trace: jax.Array  # (T, S) slot values after every step
+    force_trace: jax.Array  # (T,) N
+
+
+def rollout(model: mjx.Model, p_params, q0, p, normal, u, active, cfg: SuctionConfig,
+            kinds: tuple[int, ...]) -> Rollout:
+    """Simulate one suction action on the template specialised by ``env_model``.
+
+    ``p_params`` holds the part's frame0 and slot frames (see interaction.PartParams); ``active``
+    False runs with the weld off (static points, invalid samples): nothing moves.
+    """
+    pose0 = chain_pose(p_params.frame_pos, p_params.frame_quat, p_params.pos, p_params.axis, q0, kinds)
+    eq, q_grip = weld_eq_data(p, normal, pose0.pos, G.mat_to_quat(pose0.rot), cfg.torquescale)
+    anchor = eq[:3]
+    gains = weld_gains(cfg, p_params.invweight[0])
+    lo, hi = model.jnt_range[:, 0], model.jnt_range[:, 1]
+    model = model.replace(
+        eq_data=model.eq_data.at[0, :11].set(eq),
+        jnt_solref=jnp.where(p_params.active[:, None],
+                             limit_solref(cfg, p_params.damping, p_params.slot_invweight), model.jnt_solref))
+    data = mjx.make_data(model).replace(qpos=q0, mocap_pos=p[None], mocap_quat=q_grip[None],
+                                        eq_active=jnp.array([active]))
+    path = gripper_path(p, u, cfg)  # (T, 3)
+    dt = cfg.timestep
+
+    def step(carry, g):
+        data, mocap_prev, g_prev, attached = carry
+        pose = chain_pose(p_params.frame_pos, p_params.frame_quat, p_params.pos, p_params.axis, data.qpos, kinds)
+        c = pose.pos + pose.rot @ anchor
+        vc = point_velocity(pose, c, data.qvel, kinds)
+        mocap, attached = cup_command(cfg, c, vc, g, (g - g_prev) / dt, gains, attached, mocap_prev)
+        m = model.replace(jnt_margin=joint_margin(cfg, data.qpos, data.qvel, lo, hi))
+        data = mjx.step(m, data.replace(mocap_pos=mocap[None], eq_active=attached[None]))
+        force = jnp.linalg.norm(data._impl.efc_force[0:3]) * attached
+        return (data, mocap, g, attached), (data.qpos, force)
+
+    init = (data, p, p, jnp.asarray(active))
+    (data, _, _, attached), (q_trace, f_trace) = jax.lax.scan(step, init, path)
+    return Rollout(data.qpos, jnp.asarray(active) & ~attached, jnp.max(f_trace), q_trace, f_trace)

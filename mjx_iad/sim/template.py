@@ -7,7 +7,7 @@ sequence of joint slots (default slide, hinge, slide), a mocap "gripper" body an
 ``jax.vmap`` batches the fields MJX lets vary (FACTS.md): body pose (the part frame at zero joint
 values), inertia, joint anchors/axes/ranges, damping, armature, weld data. A part's joint chain
 (1 joint, or 2 stacked through a helper link, or a spurious extra DoF) maps onto the slots in order;
-unused slots are locked with a huge armature and damping. One compile serves every object.
+unused slots get a zero axis (no Jacobian, no motion). One compile serves every object.
 """
 
 from __future__ import annotations
@@ -22,7 +22,6 @@ from mjx_iad.sim.suction import SuctionConfig
 KINDS = {"hinge": 0, "slide": 1}
 JOINT_KIND = {"revolute": "hinge", "continuous": "hinge", "prismatic": "slide",
               int(mujoco.mjtJoint.mjJNT_HINGE): "hinge", int(mujoco.mjtJoint.mjJNT_SLIDE): "slide"}
-LOCK_ARMATURE = 1.0e6  # kg m^2 or kg: a locked slot does not move under any suction force
 UNLIMITED = 1.0e3  # range used for continuous joints (limits are static in MJX)
 
 
@@ -52,7 +51,7 @@ def map_chain(kinds: list[str], slots: tuple[str, ...]) -> list[int]:
 def template_xml(cfg: SuctionConfig, tcfg: TemplateConfig) -> str:
     """MJCF of the template. Placeholder values are non-trivial on purpose: MuJoCo marks bodies with
     coinciding frames as simple at compile time and MJX then ignores per-env changes (FACTS.md)."""
-    sr = " ".join(str(x) for x in cfg.limit_solref)
+    sr = f"{max(cfg.limit_timeconst, 2 * cfg.timestep)} 1"  # per env: direct mode, see suction.limit_solref
     si = " ".join(str(x) for x in cfg.limit_solimp)
     joints = "\n".join(
         f'      <joint name="slot{i}" type="{kind}" pos="0.01 0.02 0.03" axis="0.267 0.535 0.802" range="-1 1" '

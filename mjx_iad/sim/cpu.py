@@ -1,0 +1,129 @@
+"""The same suction interaction in C MuJoCo, on the full converted model (CPU reference and evaluation).
+
+Unlike the MJX template this simulates the whole object (every body, every joint, real meshes
+for rendering), with a mocap gripper and one weld per movable body added through ``MjSpec``. It
+uses the formulas of :mod:`mjx_iad.sim.suction` verbatim, so MJX and C agree (tests).
+Frames: world, metres, radians, newtons.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from mjx_iad.sim import suction as S
+
+
+@dataclass
+class CpuRollout:
+    qpos: np.ndarray  # (nq,) final joint values
+    qpos_trace: np.ndarray  # (T, nq)
+    force_trace: np.ndarray  # (T,) newtons applied by the cup
+    detached: bool
+    peak_force: float
+
+
+def _quat_from_mat(r: np.ndarray) -> np.ndarray:
+    q = np.zeros(4)
+    mujoco.mju_mat2Quat(q, np.ascontiguousarray(r).reshape(-1))
+    return q
+
+
+def gripper_quat(normal: np.ndarray) -> np.ndarray:
+    """Numpy twin of geometry.gripper_quat: z axis along -normal."""
+    z = -normal / np.linalg.norm(normal)
+    ref = np.array([1.0, 0, 0]) if abs(z[0]) < 0.9 else np.array([0, 1.0, 0])
+    x = np.cross(ref, z)
+    x /= np.linalg.norm(x)
+    return _quat_from_mat(np.stack([x, np.cross(z, x), z], axis=1))
+
+
+class CpuSim:
+    """A converted object with a suction gripper, stepped by C MuJoCo."""
+
+    def __init__(self, model_xml: str | Path, cfg: S.SuctionConfig = S.SuctionConfig()):
+        self.cfg = cfg
+        spec = mujoco.MjSpec.from_file(str(model_xml))
+        opt = spec.option
+        opt.timestep = cfg.timestep
+        opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
+        opt.solver = mujoco.mjtSolver.mjSOL_NEWTON
+        opt.iterations, opt.ls_iterations = cfg.iterations, cfg.ls_iterations
+        opt.gravity = [0, 0, -9.81] if cfg.gravity else [0, 0, 0]
+        opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
+        spec.worldbody.add_body(name="gripper", mocap=True)
+        self.movable = [b.name for b in spec.bodies if b.name and len(b.joints) > 0]
+        for name in self.movable:
+            spec.add_equality(type=mujoco.mjtEq.mjEQ_WELD, objtype=mujoco.mjtObj.mjOBJ_BODY, name1="gripper",
+                              name2=name, name=f"suction/{name}", active=False,
+                              solref=list(cfg.weld_solref), solimp=list(cfg.weld_solimp))
+        for j in spec.joints:
+            j.solimp_limit = list(cfg.limit_solimp)
+        self.model = m = spec.compile()
+        self.data = mujoco.MjData(m)
+        self.gripper = m.body("gripper").id
+        self.eq_of_body = {m.body(n).id: m.equality(f"suction/{n}").id for n in self.movable}
+        dof = m.jnt_dofadr
+        m.jnt_solref[:] = S.limit_solref(cfg, m.dof_damping[dof], m.dof_invweight0[dof], xp=np)
+        limited = m.jnt_limited.astype(bool)
+        self._lo = np.where(limited, m.jnt_range[:, 0], -np.inf)
+        self._hi = np.where(limited, m.jnt_range[:, 1], np.inf)
+        key = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_KEY, "rest")
+        self.rest_qpos = m.key_qpos[key].copy() if key >= 0 else m.qpos0.copy()
+
+    def body_pose(self, qpos: np.ndarray, body: int) -> tuple[np.ndarray, np.ndarray]:
+        d = self.data
+        d.qpos[:] = qpos
+        mujoco.mj_kinematics(self.model, d)
+        return d.xpos[body].copy(), d.xmat[body].reshape(3, 3).copy()
+
+    def act(self, qpos: np.ndarray, body: int, p: np.ndarray, normal: np.ndarray, u: np.ndarray) -> CpuRollout:
+        """One suction action on ``body`` at world point ``p`` starting from joint values ``qpos``."""
+        m, d, cfg = self.model, self.data, self.cfg
+        mujoco.mj_resetData(m, d)
+        d.qpos[:] = qpos
+        mujoco.mj_kinematics(m, d)
+        eq = self.eq_of_body[body]
+        q_grip = gripper_quat(normal)
+        xb, rb = d.xpos[body].copy(), d.xmat[body].reshape(3, 3).copy()
+        anchor = rb.T @ (p - xb)
+        rel = np.zeros(4)
+        neg = np.zeros(4)
+        mujoco.mju_negQuat(neg, q_grip)
+        mujoco.mju_mulQuat(rel, neg, d.xquat[body])
+        m.eq_data[eq, :11] = np.concatenate([anchor, np.zeros(3), rel, [cfg.torquescale]])
+        d.eq_active[:] = 0
+        d.eq_active[eq] = 1
+        d.mocap_pos[0], d.mocap_quat[0] = p, q_grip
+        gains = S.weld_gains(cfg, m.body_invweight0[body, 0])
+        path = S.gripper_path(p, u, cfg, xp=np)
+        jac = np.zeros((3, m.nv))
+        qadr, dadr = m.jnt_qposadr, m.jnt_dofadr
+        mocap_prev, g_prev, attached = p.copy(), p.copy(), True
+        q_trace, f_trace = [], []
+        for g in path:
+            mujoco.mj_kinematics(m, d)
+            mujoco.mj_comPos(m, d)
+            c = d.xpos[body] + d.xmat[body].reshape(3, 3) @ anchor
+            mujoco.mj_jac(m, d, jac, None, c, body)
+            vc = jac @ d.qvel
+            mocap, attached = S.cup_command(cfg, c, vc, g, (g - g_prev) / cfg.timestep, gains, np.bool_(attached),
+                                            mocap_prev, xp=np)
+            attached = bool(attached)
+            m.jnt_margin[:] = S.joint_margin(cfg, d.qpos[qadr], d.qvel[dadr], self._lo, self._hi, xp=np)
+            m.jnt_margin[~np.isfinite(m.jnt_margin)] = 0.0
+            d.mocap_pos[0] = mocap
+            d.eq_active[eq] = attached
+            mujoco.mj_step(m, d)
+            force = 0.0
+            if attached:
+                rows = np.flatnonzero((d.efc_type == mujoco.mjtConstraint.mjCNSTR_EQUALITY) & (d.efc_id == eq))
+                force = float(np.linalg.norm(d.efc_force[rows[:3]]))
+            q_trace.append(d.qpos.copy())
+            f_trace.append(force)
+            mocap_prev, g_prev = mocap, g
+        f_trace = np.array(f_trace)
+        return CpuRollout(d.qpos.copy(), np.array(q_trace), f_trace, not attached, float(f_trace.max()))
