@@ -131,75 +131,122 @@ def env_model(base: mjx.Model, p: PartParams) -> mjx.Model:
     )
 
 
+@struct.dataclass
+class Setup:
+    """A sampled initial condition: which object and part, in which state, seen from where (world frame)."""
+
+    obj: jax.Array  # () int32
+    part: jax.Array  # () int32
+    static: jax.Array  # () bool: act on a non-movable point
+    params: PartParams
+    q0: jax.Array  # (S,) initial slot values
+    motion0: jax.Array  # (4, 4) the part's rigid motion from rest to q0
+    moving: jax.Array  # (P,) bool: pool points moving with the part
+    points: jax.Array  # (P, 3) the pool in the initial state
+    normals: jax.Array  # (P, 3)
+    camera_rotation: jax.Array  # (3, 3) R_wc
+    camera_position: jax.Array  # (3,)
+
+
 class Engine:
-    """Holds the compiled template and the jitted generator; the library is an argument (no recompiles)."""
+    """Holds the compiled template and the jitted generator; the library is an argument (no recompiles).
+
+    The stages are methods on one environment (vmap them); :meth:`generate` composes them.
+    """
 
     def __init__(self, cfg: EngineConfig = EngineConfig()):
         self.cfg = cfg
         self.mj_model = template_model(cfg.suction, cfg.template)
         self.model = mjx.put_model(self.mj_model)
         self.kinds = tuple(int(k) for k in slot_kinds(cfg.template))
-        self.generate = jax.jit(self._generate, static_argnums=(2,))
+        self.generate = jax.jit(self._generate, static_argnums=(2, 3))
 
-    # -- one environment ----------------------------------------------------------------------
-    def _one(self, key: jax.Array, lib: ObjectLibrary) -> Interaction:
+    def _pose(self, pp: PartParams, q):
+        return chain_pose(pp.frame_pos, pp.frame_quat, pp.pos, pp.axis, q, self.kinds)
+
+    # -- stages (one environment) -----------------------------------------------------------------
+    def sample_setup(self, key: jax.Array, lib: ObjectLibrary) -> Setup:
+        """Object, part, state (rest with probability rest_probability, else uniform in range), camera."""
         cfg = self.cfg
-        keys = jax.random.split(key, 9)
-        obj = jax.random.randint(keys[0], (), 0, lib.num_objects)
-        part = jax.random.randint(keys[1], (), 0, lib.num_parts[obj])
-        static = jax.random.uniform(keys[2]) < cfg.static_fraction
+        k = jax.random.split(key, 6)
+        obj = jax.random.randint(k[0], (), 0, lib.num_objects)
+        part = jax.random.randint(k[1], (), 0, lib.num_parts[obj])
+        static = jax.random.uniform(k[2]) < cfg.static_fraction
         pp = part_params(lib, obj, part)
-        # Initial state: rest, or uniform in range (unlimited hinges: uniform angle).
-        lo = jnp.where(pp.limited, pp.range[:, 0], -jnp.pi)
+        lo = jnp.where(pp.limited, pp.range[:, 0], -jnp.pi)  # unlimited hinges: any angle
         hi = jnp.where(pp.limited, pp.range[:, 1], jnp.pi)
-        random_q = jax.random.uniform(keys[3], lo.shape, minval=lo, maxval=hi)
-        at_rest = jax.random.uniform(keys[4]) < cfg.rest_probability
-        q0 = jnp.where(pp.active & ~at_rest, random_q, jnp.where(pp.active, pp.rest, 0.0))
-        pose_rest = chain_pose(pp.frame_pos, pp.frame_quat, pp.pos, pp.axis, jnp.where(pp.active, pp.rest, 0.0),
-                               self.kinds)
-        pose0 = chain_pose(pp.frame_pos, pp.frame_quat, pp.pos, pp.axis, q0, self.kinds)
-        m0 = pose0.transform() @ G.inverse_transform(pose_rest.transform())  # rest -> initial state
-        # Observe the object with the part in its initial state.
+        random_q = jax.random.uniform(k[3], lo.shape, minval=lo, maxval=hi)
+        rest = jnp.where(pp.active, pp.rest, 0.0)
+        at_rest = jax.random.uniform(k[4]) < cfg.rest_probability
+        q0 = jnp.where(pp.active & ~at_rest, random_q, rest)
+        motion0 = self._pose(pp, q0).transform() @ G.inverse_transform(self._pose(pp, rest).transform())
         moving = lib.part_subtree[obj, part][lib.point_body[obj]]  # (P,)
-        pts = jnp.where(moving[:, None], lib.points[obj] @ m0[:3, :3].T + m0[:3, 3], lib.points[obj])
-        nrm = jnp.where(moving[:, None], lib.normals[obj] @ m0[:3, :3].T, lib.normals[obj])
-        r_wc, eye = sample_camera(keys[5], lib.center[obj], cfg.camera)
-        cloud, visible = observe(keys[6], pts, nrm, lib.rgb[obj], lib.point_body[obj], r_wc, eye, cfg.camera, cfg.cloud)
-        # The action point: a visible point of the part (or of the static body).
-        static_pt = lib.static_body[obj][lib.point_body[obj]]
-        candidates = visible & jnp.where(static, static_pt, moving)
-        idx = jnp.argmax(jnp.where(candidates, jax.random.gumbel(keys[7], candidates.shape), -jnp.inf))
-        valid = candidates.any()
-        p_w = pts[idx]
-        n_w = nrm[idx] * jnp.sign(jnp.dot(eye - p_w, nrm[idx]) + 1e-12)  # facing the camera
-        u_w = jax.random.normal(keys[8], (3,))
-        u_w = u_w / jnp.linalg.norm(u_w)
-        # Simulate (the weld is off for static points: nothing moves).
-        result = S.rollout(env_model(self.model, pp), pp, q0, p_w, n_w, u_w, ~static & valid,
-                           cfg.suction, self.kinds)
-        pose1 = chain_pose(pp.frame_pos, pp.frame_quat, pp.pos, pp.axis, result.q, self.kinds)
-        motion_w = pose1.transform() @ G.inverse_transform(pose0.transform())
-        motion_w = jnp.where(static, jnp.eye(4), motion_w)
-        # Labels, camera frame.
-        c2w = G.make_transform(r_wc, eye)
+        points = jnp.where(moving[:, None], G.apply_transform(motion0, lib.points[obj]), lib.points[obj])
+        normals = jnp.where(moving[:, None], lib.normals[obj] @ motion0[:3, :3].T, lib.normals[obj])
+        r_wc, eye = sample_camera(k[5], lib.center[obj], cfg.camera)
+        return Setup(obj, part, static, pp, q0, motion0, moving, points, normals, r_wc, eye)
+
+    def observe(self, key: jax.Array, lib: ObjectLibrary, st: Setup) -> tuple[PointCloud, jax.Array]:
+        return observe(key, st.points, st.normals, lib.rgb[st.obj], lib.point_body[st.obj], st.camera_rotation,
+                       st.camera_position, self.cfg.camera, self.cfg.cloud)
+
+    def choose_action(self, key: jax.Array, lib: ObjectLibrary, st: Setup, visible: jax.Array):
+        """A visible point of the part (or of the static body), its camera-facing normal, u on the sphere."""
+        ka, kb = jax.random.split(key)
+        static_pt = lib.static_body[st.obj][lib.point_body[st.obj]]
+        candidates = visible & jnp.where(st.static, static_pt, st.moving)
+        idx = jnp.argmax(jnp.where(candidates, jax.random.gumbel(ka, candidates.shape), -jnp.inf))
+        p = st.points[idx]
+        n = st.normals[idx]
+        n = n * jnp.where(jnp.dot(st.camera_position - p, n) >= 0, 1.0, -1.0)
+        u = jax.random.normal(kb, (3,))
+        return p, n, u / jnp.linalg.norm(u), candidates.any()
+
+    def simulate(self, st: Setup, p, n, u, active) -> S.Rollout:
+        pp = st.params
+        return S.rollout(env_model(self.model, pp), pp, st.q0, p, n, u, active, self.cfg.suction, self.kinds)
+
+    def label(self, lib: ObjectLibrary, st: Setup, cloud: PointCloud, p, n, u, valid, result: S.Rollout) -> Interaction:
+        """Rigid motion (camera frame), its local form at p (paper, Eq. 3), mask, end state, success."""
+        cfg, pp = self.cfg, st.params
+        motion_w = self._pose(pp, result.q).transform() @ G.inverse_transform(self._pose(pp, st.q0).transform())
+        motion_w = jnp.where(st.static, jnp.eye(4), motion_w)
+        c2w = G.make_transform(st.camera_rotation, st.camera_position)
         motion_c = G.inverse_transform(c2w) @ motion_w @ c2w
-        p_c = world_to_camera(p_w, r_wc, eye)
+        p_c = world_to_camera(p, st.camera_rotation, st.camera_position)
         rot = motion_c[:3, :3]
-        t_local = motion_c[:3, 3] - (jnp.eye(3) - rot) @ p_c
-        mask = jnp.where(static, lib.static_body[obj][cloud.body], lib.part_subtree[obj, part][cloud.body])
-        disp = jnp.linalg.norm(G.apply_transform(motion_w, p_w) - p_w)
+        subtree = jnp.where(st.static, lib.static_body[st.obj], lib.part_subtree[st.obj, st.part])
+        disp = jnp.linalg.norm(G.apply_transform(motion_w, p) - p)
         k = pp.primary
         span = jnp.where(pp.limited[k], pp.range[k, 1] - pp.range[k, 0], 2 * jnp.pi)
-        tol = cfg.end_state_tolerance * span
         qk = result.q[k]
-        end = pp.limited[k] & ((qk - pp.range[k, 0] <= tol) | (pp.range[k, 1] - qk <= tol)) & ~static
-        success = ((disp > cfg.success_displacement) | (jnp.abs(qk - q0[k]) > cfg.success_range_fraction * span))
+        tol = cfg.end_state_tolerance * span
+        end = pp.limited[k] & ((qk - pp.range[k, 0] <= tol) | (pp.range[k, 1] - qk <= tol)) & ~st.static
+        moved = (disp > cfg.success_displacement) | (jnp.abs(qk - st.q0[k]) > cfg.success_range_fraction * span)
         return Interaction(
-            cloud=cloud, position=p_c, direction=u_w @ r_wc, normal=n_w @ r_wc, motion=motion_c,
-            local_rotation=rot, local_translation=t_local, mask=mask, end_state=end, success=success & ~static,
-            detached=result.detached, peak_force=result.peak_force, displacement=disp, valid=valid,
-            object=obj.astype(jnp.int32), part=jnp.where(static, -1, part).astype(jnp.int32), q_init=q0,
-            q_final=result.q, camera_rotation=r_wc, camera_position=eye)
+            cloud=cloud, position=p_c, direction=u @ st.camera_rotation, normal=n @ st.camera_rotation,
+            motion=motion_c, local_rotation=rot, local_translation=motion_c[:3, 3] - (jnp.eye(3) - rot) @ p_c,
+            mask=subtree[cloud.body], end_state=end, success=moved & ~st.static, detached=result.detached,
+            peak_force=result.peak_force, displacement=disp, valid=valid, object=st.obj.astype(jnp.int32),
+            part=jnp.where(st.static, -1, st.part).astype(jnp.int32), q_init=st.q0, q_final=result.q,
+            camera_rotation=st.camera_rotation, camera_position=st.camera_position)
 
-    def _generate(self, key: jax.Array, lib: ObjectLibrary, batch: int) -> Interaction:
-        return jax.vmap(self._one, in_axes=(0, None))(jax.random.split(key, batch), lib)
+    def interact(self, key: jax.Array, lib: ObjectLibrary) -> Interaction:
+        """All stages for one environment."""
+        k = jax.random.split(key, 3)
+        st = self.sample_setup(k[0], lib)
+        cloud, visible = self.observe(k[1], lib, st)
+        p, n, u, valid = self.choose_action(k[2], lib, st, visible)
+        result = self.simulate(st, p, n, u, ~st.static & valid)  # the weld stays off for static points
+        return self.label(lib, st, cloud, p, n, u, valid, result)
+
+    def _generate(self, key: jax.Array, lib: ObjectLibrary, batch: int, chunk: int | None = None) -> Interaction:
+        """``batch`` pairs; with ``chunk``, vmapped ``chunk`` at a time (bounds device memory)."""
+        keys = jax.random.split(key, batch)
+        if chunk is None or chunk >= batch:
+            return jax.vmap(self.interact, in_axes=(0, None))(keys, lib)
+        if batch % chunk:
+            raise ValueError(f"batch {batch} must be a multiple of chunk {chunk}")
+        out = jax.lax.map(lambda k: jax.vmap(self.interact, in_axes=(0, None))(k, lib),
+                          keys.reshape(batch // chunk, chunk, *keys.shape[1:]))
+        return jax.tree_util.tree_map(lambda x: x.reshape(batch, *x.shape[2:]), out)
