@@ -53,7 +53,9 @@ VISUAL_GROUP, COLLISION_GROUP = 2, 3
 class ConvertOptions:
     """Conversion settings. Defaults suit PartNet-Mobility objects (units ~ metres, ~2 across)."""
 
-    density: float = 600.0  # kg/m^3 for closed meshes (wood-like furniture)
+    # kg/m^3 for closed meshes. PartNet-Mobility objects are normalised to ~1.5-2 units across, 1.5-3x
+    # their real size, so at wood's 600 kg/m^3 a cabinet drawer would weigh 14 kg; 300 gives a few kg.
+    density: float = 300.0
     shell_thickness: float = 0.01  # m, for open / flat meshes
     min_mass: float = 0.05  # kg per moving body
     min_radius: float = 0.02  # m: principal inertia >= mass * min_radius^2

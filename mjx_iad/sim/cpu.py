@@ -90,6 +90,7 @@ class CpuSim:
         q_grip = gripper_quat(normal)
         xb, rb = d.xpos[body].copy(), d.xmat[body].reshape(3, 3).copy()
         anchor = rb.T @ (p - xb)
+        axis_body = rb.T @ (normal / np.linalg.norm(normal))
         rel = np.zeros(4)
         neg = np.zeros(4)
         mujoco.mju_negQuat(neg, q_grip)
@@ -110,8 +111,9 @@ class CpuSim:
             c = d.xpos[body] + d.xmat[body].reshape(3, 3) @ anchor
             mujoco.mj_jac(m, d, jac, None, c, body)
             vc = jac @ d.qvel
-            mocap, attached = S.cup_command(cfg, c, vc, g, (g - g_prev) / cfg.timestep, gains, np.bool_(attached),
-                                            mocap_prev, xp=np)
+            axis = d.xmat[body].reshape(3, 3) @ axis_body
+            mocap, attached = S.cup_command(cfg, c, vc, g, (g - g_prev) / cfg.timestep, axis, gains,
+                                            np.bool_(attached), mocap_prev, xp=np)
             attached = bool(attached)
             m.jnt_margin[:] = S.joint_margin(cfg, d.qpos[qadr], d.qvel[dadr], self._lo, self._hi, xp=np)
             m.jnt_margin[~np.isfinite(m.jnt_margin)] = 0.0

@@ -160,6 +160,7 @@ class Engine:
         self.model = mjx.put_model(self.mj_model)
         self.kinds = tuple(int(k) for k in slot_kinds(cfg.template))
         self.generate = jax.jit(self._generate, static_argnums=(2, 3))
+        self.simulate_actions = jax.jit(self._simulate_actions)
 
     def _pose(self, pp: PartParams, q):
         return chain_pose(pp.frame_pos, pp.frame_quat, pp.pos, pp.axis, q, self.kinds)
@@ -239,6 +240,21 @@ class Engine:
         p, n, u, valid = self.choose_action(k[2], lib, st, visible)
         result = self.simulate(st, p, n, u, ~st.static & valid)  # the weld stays off for static points
         return self.label(lib, st, cloud, p, n, u, valid, result)
+
+    def _simulate_actions(self, lib: ObjectLibrary, obj, part, q0, p, n, u) -> S.Rollout:
+        """Given actions on given parts -> :class:`Rollout` with a leading batch axis (world frame).
+
+        ``obj``, ``part`` (B,) index the library; q0 (B, S) slot values; p (B, 3) contact points on
+        the part in its q0 state, n (B, 3) surface normals, u (B, 3) directions. Jitted as
+        ``simulate_actions``; used by evaluation and the MJX-vs-C tests.
+        """
+
+        def one(o, k, q, p_, n_, u_):
+            st = Setup(o, k, jnp.array(False), part_params(lib, o, k), q, jnp.eye(4), jnp.zeros(0, bool),
+                       jnp.zeros((0, 3)), jnp.zeros((0, 3)), jnp.eye(3), jnp.zeros(3))
+            return self.simulate(st, p_, n_, u_ / jnp.linalg.norm(u_), jnp.array(True))
+
+        return jax.vmap(one)(obj, part, q0, p, n, u)
 
     def _generate(self, key: jax.Array, lib: ObjectLibrary, batch: int, chunk: int | None = None) -> Interaction:
         """``batch`` pairs; with ``chunk``, vmapped ``chunk`` at a time (bounds device memory)."""

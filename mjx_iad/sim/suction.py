@@ -13,8 +13,8 @@ the inward surface normal; the weld is activated; the commanded gripper position
 Bounded force ("leash with velocity feed-forward"). The weld is made very soft (solimp 0.01), so
 it acts as a near-explicit spring-damper between the mocap and the part with model-known gains Gs
 (N/m) and B (N s/m). Each step we compute the force of an ideal cup spring-damper between the
-commanded gripper g and the contact point c, clip it to ``max_force``, and place the mocap where
-the weld applies exactly that force. The cup detaches (for good) when g is more than ``stretch``
+commanded gripper g and the contact point c (laterally softer than axially, like a bellows cup),
+clip it to ``max_force``, and place the mocap where the weld applies exactly that force. The cup detaches (for good) when g is more than ``stretch``
 from c. MuJoCo's weld damping acts on the part's absolute velocity (mocaps have no velocity), hence
 the feed-forward term B v_c.
 """
@@ -50,6 +50,7 @@ class SuctionConfig:
     limit_margin: float = 1e-4  # fraction of the range: parts at a limit (or jammed) hold from step 0
     speculative_margin: float = 1.5  # x velocity x dt: catch a limit crossing one step early
     max_force: float = 50.0  # newtons: the cup's force bound
+    lateral_stiffness: float = 0.1  # cup stiffness across its axis / along it (oblique pulls, bellows cups)
     stretch: float = 0.15  # metres between commanded gripper and contact point before the cup lets go
     gravity: bool = False
 
@@ -96,13 +97,18 @@ def joint_margin(cfg: SuctionConfig, q, qvel, lo, hi, xp=jnp):
     return cfg.limit_margin * (hi - lo) + cfg.speculative_margin * xp.maximum(0.0, toward) * cfg.timestep
 
 
-def cup_command(cfg: SuctionConfig, c, vc, g, vg, gains, active, mocap_prev, xp=jnp):
+def cup_command(cfg: SuctionConfig, c, vc, g, vg, axis, gains, active, mocap_prev, xp=jnp):
     """Mocap position realising the bounded cup force, and the updated attachment flag.
 
-    c, vc: contact point and its velocity; g, vg: commanded gripper position and velocity (world).
+    c, vc: contact point and its velocity; g, vg: commanded gripper position and velocity; axis: the
+    cup's unit axis (the surface normal at the contact, moving with the part); all world frame.
+    The cup is a spring-damper between gripper and contact point, ``lateral_stiffness`` times softer
+    across its axis than along it (a bellows cup), with its force clipped to ``max_force``.
     """
     gs, b = gains
     f = gs * (g - c) + b * (vg - vc)  # ideal spring-damper between gripper and cup
+    along = xp.sum(f * axis, axis=-1, keepdims=True) * axis
+    f = along + cfg.lateral_stiffness * (f - along)
     norm = xp.sqrt(xp.sum(f * f, axis=-1, keepdims=True))
     f = f * xp.minimum(1.0, cfg.max_force / xp.maximum(norm, 1e-9))
     mocap = c + (f + b * vc) / gs
@@ -112,8 +118,13 @@ def cup_command(cfg: SuctionConfig, c, vc, g, vg, gains, active, mocap_prev, xp=
 
 
 def gripper_path(p, u, cfg: SuctionConfig, xp=jnp):
-    """(T, 3) commanded gripper positions: a linear ramp from p to p + distance * u, then hold."""
-    s = xp.minimum(xp.arange(1, cfg.num_steps + 1) / cfg.move_steps, 1.0)
+    """(T, 3) commanded gripper positions from p to p + distance * u, then hold.
+
+    A cosine velocity profile (zero velocity at both ends, peak pi/2 times the mean): a
+    force-bounded cup cannot stop a heavy part that a linear ramp leaves moving at full speed.
+    """
+    tau = xp.minimum(xp.arange(1, cfg.num_steps + 1) / cfg.move_steps, 1.0)
+    s = 0.5 * (1.0 - xp.cos(xp.pi * tau))
     u = u / xp.sqrt(xp.sum(u * u))
     return p + s[:, None] * cfg.distance * u
 
@@ -155,6 +166,7 @@ def rollout(model: mjx.Model, p_params, q0, p, normal, u, active, cfg: SuctionCo
     pose0 = chain_pose(p_params.frame_pos, p_params.frame_quat, p_params.pos, p_params.axis, q0, kinds)
     eq, q_grip = weld_eq_data(p, normal, pose0.pos, G.mat_to_quat(pose0.rot), cfg.torquescale)
     anchor = eq[:3]
+    axis_body = pose0.rot.T @ normal  # the cup axis, fixed to the part
     gains = weld_gains(cfg, p_params.invweight[0])
     lo, hi = model.jnt_range[:, 0], model.jnt_range[:, 1]
     model = model.replace(
@@ -171,7 +183,8 @@ def rollout(model: mjx.Model, p_params, q0, p, normal, u, active, cfg: SuctionCo
         pose = chain_pose(p_params.frame_pos, p_params.frame_quat, p_params.pos, p_params.axis, data.qpos, kinds)
         c = pose.pos + pose.rot @ anchor
         vc = point_velocity(pose, c, data.qvel, kinds)
-        mocap, attached = cup_command(cfg, c, vc, g, (g - g_prev) / dt, gains, attached, mocap_prev)
+        mocap, attached = cup_command(cfg, c, vc, g, (g - g_prev) / dt, pose.rot @ axis_body, gains, attached,
+                                      mocap_prev)
         m = model.replace(jnt_margin=joint_margin(cfg, data.qpos, data.qvel, lo, hi))
         data = mjx.step(m, data.replace(mocap_pos=mocap[None], eq_active=attached[None]))
         force = jnp.linalg.norm(data._impl.efc_force[0:3]) * attached
