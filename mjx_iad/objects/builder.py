@@ -254,8 +254,25 @@ class ObjectBuilder:
         return self.add(link, prism_piece(center, polygon, height, material, rot))
 
     def tube(self, link: str, points, radius: float, material: MaterialSpec, segments: int = 10,
-             caps: bool = True) -> Piece:
-        return self.add(link, tube_piece(points, radius, material, segments, caps))
+             caps: bool = True, end_radius: float | None = None) -> Piece:
+        return self.add(link, tube_piece(points, radius, material, segments, caps, end_radius))
+
+    def transform(self, rot, translate=(0.0, 0.0, 0.0)) -> None:
+        """Move everything built so far: world points p -> rot @ p + translate, joints included.
+
+        ``rot`` may be a reflection (det -1, e.g. ``diag(1, -1, 1)`` to swap left and right): triangles
+        are then re-wound to keep facing outward and hinge axes flipped so positive angles still open.
+        """
+        rot, t = np.asarray(rot, float), np.asarray(translate, float)
+        det = float(np.sign(np.linalg.det(rot)))
+        for lk in self.links.values():
+            for p in lk.pieces:
+                p.vertices = p.vertices @ rot.T + t
+                if det < 0:
+                    p.faces = p.faces[:, ::-1].copy()
+        for j in self.joints:
+            j.anchor = rot @ j.anchor + t
+            j.axis = rot @ j.axis * (det if j.type in ("revolute", "continuous") else 1.0)
 
     # -- joints ---------------------------------------------------------------------------------
     def joint(self, type: str, parent: str, child: str, anchor=(0, 0, 0), axis=(0, 0, 1), lower=0.0, upper=0.0,
@@ -447,10 +464,16 @@ def rounded_rect(width: float, height: float, radius: float, corner_segments: in
     return np.array(pts)
 
 
-def tube_piece(points, radius: float, material: MaterialSpec, segments: int = 10, caps: bool = True) -> Piece:
-    """A round tube of ``radius`` swept along a polyline (world points), capped at both ends."""
+def tube_piece(points, radius: float, material: MaterialSpec, segments: int = 10, caps: bool = True,
+               end_radius: float | None = None) -> Piece:
+    """A round tube of ``radius`` swept along a polyline (world points), capped at both ends.
+
+    With ``end_radius`` the radius tapers linearly (by arc length) to that value at the last point.
+    """
     pts = np.asarray(points, float)
     n = len(pts)
+    lengths = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+    radii = radius + (lengths / lengths[-1]) * ((radius if end_radius is None else end_radius) - radius)
     tangents = np.zeros_like(pts)
     tangents[0] = pts[1] - pts[0]
     tangents[-1] = pts[-1] - pts[-2]
@@ -472,7 +495,7 @@ def tube_piece(points, radius: float, material: MaterialSpec, segments: int = 10
             normal /= np.linalg.norm(normal)
         binormal = np.cross(tangents[i], normal)
         for a in ang:
-            verts.append(pts[i] + radius * (math.cos(a) * normal + math.sin(a) * binormal))
+            verts.append(pts[i] + radii[i] * (math.cos(a) * normal + math.sin(a) * binormal))
             uvs.append((a * radius, dist))
     m = segments + 1
     for i in range(n - 1):

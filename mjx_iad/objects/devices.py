@@ -11,7 +11,7 @@ import math
 import numpy as np
 
 from mjx_iad.objects import palette
-from mjx_iad.objects.builder import ObjectBuilder, rot_y, rounded_rect
+from mjx_iad.objects.builder import ObjectBuilder, rot_x, rot_y, rounded_rect
 from mjx_iad.objects.parts import GAP, push_button, revolute
 
 UP = np.array([0.0, 0.0, 1.0])
@@ -104,7 +104,7 @@ def phone(seed: int) -> ObjectBuilder:
     """A phone lying screen-up, top end towards +x: flip (revolute lid), slider (prismatic) or bar (buttons)."""
     rng = np.random.default_rng(seed)
     b = ObjectBuilder(f"{seed:05d}", "Phone")
-    style = rng.choice(["flip", "slider", "bar", "keypad"])
+    style = rng.choice(["flip", "slider", "bar", "keypad"], p=[0.3, 0.2, 0.3, 0.2])
     case = b.material("case", palette.color(rng, palette.PLASTICS + palette.METALS), rng.choice(["noise", "metal"]),
                       int(rng.integers(1 << 30)))
     keys = b.material("keys", palette.color(rng, [(0.15, 0.15, 0.16), (0.80, 0.80, 0.82), (0.55, 0.56, 0.60)]),
@@ -209,6 +209,10 @@ def switch(seed: int) -> ObjectBuilder:
     xf = -tp  # plate front
     cell = (w * 0.8) / count
     ow = min(cell * rng.uniform(0.55, 0.75), 0.5)  # opening width (y)
+    if style == "toggle":
+        ow = min(ow, 0.2)
+    elif style == "push":
+        ow = min(ow, (cell - 0.12) / 1.42, 0.4)
     oh = {"rocker": h * rng.uniform(0.38, 0.5), "toggle": 0.2, "push": ow}[style]
     centers = [-(count - 1) * cell / 2 + k * cell for k in range(count)]
     b.link("body", "switch_frame")
@@ -219,6 +223,10 @@ def switch(seed: int) -> ObjectBuilder:
     for y in centers:
         for s in (-1, 1):
             b.box("body", (xf + tp / 2, y, s * (h + oh) / 4), (tp, ow, (h - oh) / 2), plate)
+    screw = palette.metal(b, rng, "screw")
+    for s in (-1, 1):  # two screws above and below the controls
+        b.cylinder("body", (xf - 0.004, 0, s * (oh / 2 + (h - oh) / 4)), 0.035, 0.008, screw, axis="x", segments=12)
+        b.box("body", (xf - 0.0085, 0, s * (oh / 2 + (h - oh) / 4)), (0.002, 0.05, 0.008), dark)
     for k, y in enumerate(centers):
         name = f"link_{k}"
         if style == "rocker":
@@ -241,7 +249,7 @@ def switch(seed: int) -> ObjectBuilder:
             lever_len, lr = rng.uniform(0.18, 0.3), rng.uniform(0.025, 0.04)
             boss_h = 0.05
             hole = lr * 1.1 + boss_h / 2 * math.tan(beta) + GAP
-            boss_r = max(hole + 0.05, oh / 2 * 1.5)
+            boss_r = max(hole + 0.05, 0.15)
             pivot = np.array([xf - boss_h / 2, y, 0.0])
             b.lathe("body", pivot, [(hole, -boss_h / 2), (boss_r, -boss_h / 2), (boss_r * 0.9, boss_h / 2),
                                     (hole, boss_h / 2), (hole, -boss_h / 2)], ctrl, rot=rot_y(-math.pi / 2))
@@ -279,8 +287,8 @@ def stapler(seed: int) -> ObjectBuilder:
     b = ObjectBuilder(f"{seed:05d}", "Stapler")
     cover = b.material("cover", palette.color(rng, palette.PLASTICS + palette.METALS[:2]),
                        rng.choice(["noise", "metal"]), int(rng.integers(1 << 30)))
-    base_mat = b.material("base", palette.color(rng, [(0.12, 0.12, 0.13), (0.25, 0.25, 0.27), (0.55, 0.56, 0.58)]),
-                          "noise", int(rng.integers(1 << 30)))
+    base_mat = b.material("base", palette.color(rng, [(0.25, 0.25, 0.27), (0.55, 0.56, 0.58), (0.35, 0.36, 0.42),
+                                                      (0.70, 0.70, 0.72)]), "noise", int(rng.integers(1 << 30)))
     steel = palette.metal(b, rng, "steel")
     length = rng.uniform(1.6, 2.1)  # x
     w = length * rng.uniform(0.17, 0.24)  # y
@@ -297,27 +305,33 @@ def stapler(seed: int) -> ObjectBuilder:
     b.box("body", (-length / 2 + 0.06 + anvil_l / 2, 0, zb + 0.006), (anvil_l, w * 0.55, 0.012), steel)
     b.box("body", (-length / 2 + 0.06 + anvil_l * 0.35, 0, zb + 0.0125), (0.12, w * 0.12, 0.002), base_mat)
     post_w = w * 0.5
-    z_hinge = zb + rng.uniform(0.5, 0.65) * (total_h - tb)
-    b.box("body", (x_post0 + post_l / 2, 0, (zb + z_hinge + 0.04) / 2), (post_l, post_w, z_hinge + 0.04 - zb),
-          base_mat)
+    ztop = z0 + total_h
+    za = zb + 0.012 + GAP  # bottom of the magazine over the anvil
+    mag_h = (ztop - za) * rng.uniform(0.35, 0.5)
+    zc0 = za + mag_h * 0.6  # underside of the cover
+    z_hinge = max(zc0 - rng.uniform(0.03, 0.05), zb + 0.03)
+    b.box("body", (x_post0 + post_l / 2, 0, (zb + zc0 - GAP) / 2), (post_l, post_w, zc0 - GAP - zb), base_mat)
     # Arm: magazine (steel channel) under a plastic cover, ears around the post at the back.
     b.link("link_0", "lid")
-    za = zb + 0.012 + GAP  # bottom of the magazine over the anvil
     x_front = -length / 2 + 0.03
     x_arm1 = x_post0 - GAP
-    mag_h = (z_hinge - za) * rng.uniform(0.8, 1.1)
     b.box("link_0", ((x_front + 0.04 + x_arm1) / 2, 0, za + mag_h / 2), (x_arm1 - x_front - 0.04, w * 0.5, mag_h),
           steel)
-    ztop = z0 + total_h
-    cov_h = ztop - (za + mag_h * 0.6)
-    cov_c = np.array([(x_front + x_back) / 2, 0, ztop - cov_h / 2])
-    b.prism("link_0", cov_c, rounded_rect(x_back - x_front, w * 0.88, w * 0.4, 5), cov_h, cover)
+    # Cover: a side profile (x, z) that rises from the nose to the back, extruded across y.
+    xs = np.linspace(x_front, x_back, 12)
+    h_nose = (ztop - zc0) * rng.uniform(0.45, 0.7)
+    tops = zc0 + h_nose + (ztop - zc0 - h_nose) * ((xs - x_front) / (x_back - x_front)) ** rng.uniform(0.3, 0.6)
+    prof = [(x_back, zc0 + 0.03), (x_back - 0.03, zc0), (x_front + 0.03, zc0), (x_front, zc0 + 0.03)]
+    prof += [(x, z) for x, z in zip(xs, tops, strict=True)]
+    b.prism("link_0", (0, 0, 0), prof, w * 0.88, cover, rot=rot_x(math.pi / 2))
+    cov_c = np.array([(x_front + x_back) / 2, 0, zc0 + (ztop - zc0) / 2])
     ear_t = (w * 0.88 - post_w) / 2 - GAP
     for s in (-1, 1):
         y = s * (post_w / 2 + GAP + ear_t / 2)
-        b.box("link_0", (x_post0 + post_l / 2, y, (z_hinge - 0.05 + cov_c[2]) / 2),
-              (post_l * 0.8, ear_t, cov_c[2] - z_hinge + 0.05), cover)
-        b.cylinder("link_0", (x_post0 + post_l / 2, s * (w * 0.44 + 0.004), z_hinge), 0.03, 0.008, steel, axis="y",
+        ear_z0 = max(z_hinge - 0.05, zb + GAP)
+        b.box("link_0", (x_post0 + post_l / 2, y, (ear_z0 + cov_c[2]) / 2), (post_l * 0.8, ear_t, cov_c[2] - ear_z0),
+              cover)
+        b.cylinder("link_0", (x_post0 + post_l / 2, s * (w * 0.44 + 0.004), z_hinge), 0.025, 0.008, steel, axis="y",
                    segments=12)
     b.box("link_0", (x_front + 0.02, 0, za + mag_h / 2), (0.04, w * 0.6, mag_h), cover)  # nose
     anchor = (x_post0 + post_l / 2, 0, z_hinge)

@@ -46,8 +46,8 @@ def plastic(b: ObjectBuilder, rng: np.random.Generator, name: str = "plastic") -
     return b.material(name, _pick(rng, PLASTICS), rng.choice(["noise", "speckle"]), int(rng.integers(1 << 30)))
 
 
-def metal(b: ObjectBuilder, rng: np.random.Generator, name: str = "metal") -> MaterialSpec:
-    return b.material(name, _pick(rng, METALS), "metal", int(rng.integers(1 << 30)))
+def metal(b: ObjectBuilder, rng: np.random.Generator, name: str = "metal", options=None) -> MaterialSpec:
+    return b.material(name, _pick(rng, METALS if options is None else options), "metal", int(rng.integers(1 << 30)))
 
 
 # -- more families (additions) -----------------------------------------------------------------

@@ -203,3 +203,56 @@ def hinge_barrels(b: ObjectBuilder, link: str, anchor, axis, length: float, radi
     for k in range(count):
         s = (k + 0.5) / count - 0.5 if count > 1 else 0.0
         b.cylinder(link, anchor + axis * s * length * 0.8, radius, length / (3 * count), mat, axis=axis, segments=10)
+
+
+def vessel_profile(radii, heights, wall: float, floor: float | None = None) -> list[tuple[float, float]]:
+    """A lathe profile for an open-topped vessel with walls ``wall`` thick.
+
+    ``radii`` / ``heights`` trace the outside from the bottom edge (heights[0], usually 0) to the rim;
+    the inside follows ``wall`` inwards and the floor is ``floor`` (default ``wall``) thick.
+    """
+    floor = wall if floor is None else floor
+    out = [(0.0, heights[0])] + [(float(r), float(h)) for r, h in zip(radii, heights, strict=True)]
+    inner = []
+    for r, h in zip(radii[::-1], heights[::-1], strict=True):
+        inner.append((max(float(r) - wall, 1e-3), max(float(h), heights[0] + floor)))
+    inner[-1] = (inner[-1][0], heights[0] + floor)
+    # Drop inner points that fell below the floor (keeps the profile simple).
+    cleaned = [inner[0]] + [p for p in inner[1:-1] if p[1] > heights[0] + floor + 1e-6] + [inner[-1]]
+    return out + cleaned + [(0.0, heights[0] + floor)]
+
+
+def cavity(b: ObjectBuilder, link: str, lo, hi, t: float, shell: MaterialSpec, inner: MaterialSpec,
+           open_face: str = "-x", liner: float = 0.003) -> None:
+    """A carcass (walls ``t`` thick, ``open_face`` left out) lined inside with ``inner`` (``liner`` thick)."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    carcass(b, link, lo, hi, t, shell, open_faces=(open_face,))
+    axis = "xyz".index(open_face[1])
+    ilo, ihi = lo + t, hi - t
+    if open_face[0] == "-":
+        ilo[axis] = lo[axis] + 0.002
+    else:
+        ihi[axis] = hi[axis] - 0.002
+    carcass(b, link, ilo, ihi, liner, inner, open_faces=(open_face,))
+
+
+def overlay_drawer(b: ObjectBuilder, parent: str, name: str, front_lo, front_hi, box_lo, box_hi,
+                   front_mat: MaterialSpec, box_mat: MaterialSpec, handle_mat: MaterialSpec, travel: float,
+                   handle: str = "bar", label: str = "drawer", damping: float | None = None,
+                   wall: float = 0.012) -> None:
+    """A drawer whose front panel (``front_lo``..``front_hi`` less a gap all round) overlays the body front
+    (facing -x) and whose open-top box ``box_lo``..``box_hi`` slides inside the body."""
+    front_lo, front_hi = np.asarray(front_lo, float), np.asarray(front_hi, float)
+    g = np.array([0.0, GAP, GAP])
+    flo, fhi = front_lo + g, front_hi - g
+    b.link(name, label)
+    b.box(name, (flo + fhi) / 2, fhi - flo, front_mat)
+    carcass(b, name, box_lo, box_hi, wall, box_mat, open_faces=("+z", "-x"))
+    hc = np.array([flo[0], (flo[1] + fhi[1]) / 2, flo[2] + 0.6 * (fhi[2] - flo[2])])
+    if handle == "bar":
+        bar_handle(b, name, hc, min(0.5 * (fhi[1] - flo[1]), 0.35), "y", handle_mat)
+    elif handle == "knob":
+        knob(b, name, hc, 0.02, 0.03, handle_mat)
+    elif handle == "lip":  # a pull lip along the top edge
+        b.box(name, (flo[0] - 0.012, hc[1], fhi[2] - 0.01), (0.024, 0.6 * (fhi[1] - flo[1]), 0.02), handle_mat)
+    b.joint("prismatic", parent, name, anchor=hc, axis=FRONT, lower=0.0, upper=travel, damping=damping)
