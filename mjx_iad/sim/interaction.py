@@ -210,8 +210,9 @@ class Engine:
     def label(self, lib: ObjectLibrary, st: Setup, cloud: PointCloud, p, n, u, valid, result: S.Rollout) -> Interaction:
         """Rigid motion (camera frame), its local form at p (paper, Eq. 3), mask, end state, success."""
         cfg, pp = self.cfg, st.params
-        motion_w = self._pose(pp, result.q).transform() @ G.inverse_transform(self._pose(pp, st.q0).transform())
-        motion_w = jnp.where(st.static, jnp.eye(4), motion_w)
+        # Static points: nothing is pulled (the part only settles into its limit margin: ignore it).
+        q1 = jnp.where(st.static, st.q0, result.q)
+        motion_w = self._pose(pp, q1).transform() @ G.inverse_transform(self._pose(pp, st.q0).transform())
         c2w = G.make_transform(st.camera_rotation, st.camera_position)
         motion_c = G.inverse_transform(c2w) @ motion_w @ c2w
         p_c = world_to_camera(p, st.camera_rotation, st.camera_position)
@@ -220,7 +221,7 @@ class Engine:
         disp = jnp.linalg.norm(G.apply_transform(motion_w, p) - p)
         k = pp.primary
         span = jnp.where(pp.limited[k], pp.range[k, 1] - pp.range[k, 0], 2 * jnp.pi)
-        qk = result.q[k]
+        qk = q1[k]
         tol = cfg.end_state_tolerance * span
         end = pp.limited[k] & ((qk - pp.range[k, 0] <= tol) | (pp.range[k, 1] - qk <= tol)) & ~st.static
         moved = (disp > cfg.success_displacement) | (jnp.abs(qk - st.q0[k]) > cfg.success_range_fraction * span)
@@ -229,7 +230,7 @@ class Engine:
             motion=motion_c, local_rotation=rot, local_translation=motion_c[:3, 3] - (jnp.eye(3) - rot) @ p_c,
             mask=subtree[cloud.body], end_state=end, success=moved & ~st.static, detached=result.detached,
             peak_force=result.peak_force, displacement=disp, valid=valid, object=st.obj.astype(jnp.int32),
-            part=jnp.where(st.static, -1, st.part).astype(jnp.int32), q_init=st.q0, q_final=result.q,
+            part=jnp.where(st.static, -1, st.part).astype(jnp.int32), q_init=st.q0, q_final=q1,
             camera_rotation=st.camera_rotation, camera_position=st.camera_position)
 
     def interact(self, key: jax.Array, lib: ObjectLibrary) -> Interaction:
