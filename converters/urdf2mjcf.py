@@ -47,6 +47,7 @@ log = logging.getLogger(__name__)
 
 COLLISION_MODES = ("mesh", "none", "decompose")
 VISUAL_GROUP, COLLISION_GROUP = 2, 3
+LOCKED_HALF_WIDTH = 1e-6  # rad or m: a URDF joint with lower == upper becomes this narrow a range
 
 
 @dataclass(frozen=True)
@@ -456,7 +457,13 @@ def build_mjcf(robot: Robot, source: Source, outdir: Path, opts: ConvertOptions)
             if np.linalg.norm(pos) > 0:
                 attrs["pos"] = _vec(pos)
             if j.range is not None:
-                attrs["range"] = _vec(j.range)
+                lo, hi = j.range
+                if hi - lo < LOCKED_HALF_WIDTH:
+                    # A locked (jammed) joint: MuJoCo needs lower < upper, so widen it imperceptibly.
+                    mid = (lo + hi) / 2
+                    lo, hi = mid - LOCKED_HALF_WIDTH, mid + LOCKED_HALF_WIDTH
+                    assets.warnings.append(f"<joint name=\"{j.name}\">: zero range widened to +-{LOCKED_HALF_WIDTH}")
+                attrs["range"] = _vec((lo, hi))
                 attrs["limited"] = "true"
             else:
                 attrs["limited"] = "false"

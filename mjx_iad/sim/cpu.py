@@ -69,6 +69,7 @@ class CpuSim:
         dof = m.jnt_dofadr
         m.jnt_solref[:] = S.limit_solref(cfg, m.dof_damping[dof], m.dof_invweight0[dof], xp=np)
         limited = m.jnt_limited.astype(bool)
+        self._limited = np.flatnonzero(limited)
         self._lo = np.where(limited, m.jnt_range[:, 0], -np.inf)
         self._hi = np.where(limited, m.jnt_range[:, 1], np.inf)
         key = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_KEY, "rest")
@@ -115,11 +116,13 @@ class CpuSim:
             mocap, attached = S.cup_command(cfg, c, vc, g, (g - g_prev) / cfg.timestep, axis, gains,
                                             np.bool_(attached), mocap_prev, xp=np)
             attached = bool(attached)
-            m.jnt_margin[:] = S.joint_margin(cfg, d.qpos[qadr], d.qvel[dadr], self._lo, self._hi, xp=np)
-            m.jnt_margin[~np.isfinite(m.jnt_margin)] = 0.0
             d.mocap_pos[0] = mocap
             d.eq_active[eq] = attached
             mujoco.mj_step(m, d)
+            if cfg.project_limits:
+                lim = self._limited
+                q, v = S.project_limits(d.qpos[qadr[lim]], d.qvel[dadr[lim]], self._lo[lim], self._hi[lim], xp=np)
+                d.qpos[qadr[lim]], d.qvel[dadr[lim]] = q, v
             force = 0.0
             if attached:
                 rows = np.flatnonzero((d.efc_type == mujoco.mjtConstraint.mjCNSTR_EQUALITY) & (d.efc_id == eq))

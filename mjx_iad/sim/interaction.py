@@ -210,7 +210,7 @@ class Engine:
     def label(self, lib: ObjectLibrary, st: Setup, cloud: PointCloud, p, n, u, valid, result: S.Rollout) -> Interaction:
         """Rigid motion (camera frame), its local form at p (paper, Eq. 3), mask, end state, success."""
         cfg, pp = self.cfg, st.params
-        # Static points: nothing is pulled (the part only settles into its limit margin: ignore it).
+        # Static points: the weld is off and nothing is pulled; report the state exactly as it was.
         q1 = jnp.where(st.static, st.q0, result.q)
         motion_w = self._pose(pp, q1).transform() @ G.inverse_transform(self._pose(pp, st.q0).transform())
         c2w = G.make_transform(st.camera_rotation, st.camera_position)

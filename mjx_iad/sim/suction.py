@@ -47,8 +47,8 @@ class SuctionConfig:
     # Joint limits: 0.95/0.99 (0.99/0.999 is too stiff for float32 MJX to match float64 C).
     limit_solimp: tuple[float, float, float, float, float] = (0.95, 0.99, 0.001, 0.5, 2.0)
     limit_timeconst: float = 0.02  # direct-mode limit solref, see limit_solref()
-    limit_margin: float = 1e-4  # fraction of the range: parts at a limit (or jammed) hold from step 0
-    speculative_margin: float = 1.5  # x velocity x dt: catch a limit crossing one step early
+    limit_dampratio: float = 1.0
+    project_limits: bool = True  # after each step, clamp joints into range and stop them (an inelastic stop)
     max_force: float = 50.0  # newtons: the cup's force bound
     lateral_stiffness: float = 0.1  # cup stiffness across its axis / along it (oblique pulls, bellows cups)
     stretch: float = 0.15  # metres between commanded gripper and contact point before the cup lets go
@@ -87,14 +87,19 @@ def limit_solref(cfg: SuctionConfig, damping, invweight, xp=jnp):
     """
     tc = max(cfg.limit_timeconst, 2 * cfg.timestep)
     rho = 1 + cfg.timestep * damping * invweight
-    return xp.stack([-rho / tc**2, -2 * rho / tc], axis=-1)
+    return xp.stack([-rho / tc**2, -2 * cfg.limit_dampratio * rho / tc], axis=-1)
 
 
-def joint_margin(cfg: SuctionConfig, q, qvel, lo, hi, xp=jnp):
-    """Per-joint limit margin: a base fraction of the range plus the distance it may cover towards
-    its nearer limit in one step (limits are otherwise detected one step late)."""
-    toward = xp.where(q - lo < hi - q, -qvel, qvel)
-    return cfg.limit_margin * (hi - lo) + cfg.speculative_margin * xp.maximum(0.0, toward) * cfg.timestep
+def project_limits(q, qvel, lo, hi, xp=jnp):
+    """Clamp joint values into [lo, hi] and remove velocity pointing out of the range.
+
+    MuJoCo's limits are soft: at dt = 0.01 a light part arriving at 0.2 m/s penetrates ~v * timeconst
+    = 4 mm, 30% of a button's travel. Projecting after each step makes the stop exact and inelastic;
+    the solver's limit force still acts during the step, so forces stay physical.
+    """
+    q_new = xp.clip(q, lo, hi)
+    outward = ((q <= lo) & (qvel < 0)) | ((q >= hi) & (qvel > 0))
+    return q_new, xp.where(outward, 0.0, qvel)
 
 
 def cup_command(cfg: SuctionConfig, c, vc, g, vg, axis, gains, active, mocap_prev, xp=jnp):
@@ -110,7 +115,8 @@ def cup_command(cfg: SuctionConfig, c, vc, g, vg, axis, gains, active, mocap_pre
     along = xp.sum(f * axis, axis=-1, keepdims=True) * axis
     f = along + cfg.lateral_stiffness * (f - along)
     norm = xp.sqrt(xp.sum(f * f, axis=-1, keepdims=True))
-    f = f * xp.minimum(1.0, cfg.max_force / xp.maximum(norm, 1e-9))
+    # Aim slightly under the bound: the weld realises the commanded force to ~2e-4 (measured, jammed part).
+    f = f * xp.minimum(1.0, (1 - 1e-3) * cfg.max_force / xp.maximum(norm, 1e-9))
     mocap = c + (f + b * vc) / gs
     stretch = xp.sqrt(xp.sum((g - c) ** 2, axis=-1))
     active = active & (stretch <= cfg.stretch)
@@ -185,8 +191,10 @@ def rollout(model: mjx.Model, p_params, q0, p, normal, u, active, cfg: SuctionCo
         vc = point_velocity(pose, c, data.qvel, kinds)
         mocap, attached = cup_command(cfg, c, vc, g, (g - g_prev) / dt, pose.rot @ axis_body, gains, attached,
                                       mocap_prev)
-        m = model.replace(jnt_margin=joint_margin(cfg, data.qpos, data.qvel, lo, hi))
-        data = mjx.step(m, data.replace(mocap_pos=mocap[None], eq_active=attached[None]))
+        data = mjx.step(model, data.replace(mocap_pos=mocap[None], eq_active=attached[None]))
+        if cfg.project_limits:
+            q, v = project_limits(data.qpos, data.qvel, lo, hi)
+            data = data.replace(qpos=q, qvel=v)
         force = jnp.linalg.norm(data._impl.efc_force[0:3]) * attached
         return (data, mocap, g, attached), (data.qpos, force)
 
