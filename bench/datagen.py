@@ -19,7 +19,6 @@ import statistics
 import sys
 import tempfile
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -28,26 +27,6 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 PAPER_PAIRS_PER_S = 145e6 / (3.5 * 86400)  # ~480 pairs/s
-
-
-def _make(args):
-    category, seed, root = args
-    from converters.urdf2mjcf import convert
-    from mjx_iad.objects.registry import generate
-
-    src = generate(category, seed).write(Path(root) / "urdf" / f"{category}_{seed}")
-    out = Path(root) / "mjcf" / f"{category}_{seed}"
-    convert(src, out)
-    return str(out)
-
-
-def build_objects(n: int, root: Path, workers: int) -> list[str]:
-    from mjx_iad.objects.registry import GENERATORS
-
-    cats = sorted(GENERATORS)
-    jobs = [(cats[i % len(cats)], 1000 + i // len(cats), str(root)) for i in range(n)]
-    with ProcessPoolExecutor(workers) as pool:
-        return list(pool.map(_make, jobs))
 
 
 def timed(fn, repeats: int) -> float:
@@ -97,6 +76,8 @@ def main() -> int:
 
     import jax
 
+    from mjx_iad.datagen import procedural_objects
+    from mjx_iad.objects.registry import GENERATORS
     from mjx_iad.observe.camera import CameraConfig
     from mjx_iad.observe.pointcloud import PointCloudConfig
     from mjx_iad.sim.interaction import Engine, EngineConfig
@@ -109,7 +90,7 @@ def main() -> int:
                        cloud=PointCloudConfig(num_points=args.cloud))
     workdir = Path(args.workdir or tempfile.mkdtemp(prefix="mjx_iad_bench_"))
     t = time.perf_counter()
-    folders = build_objects(args.objects, workdir, workers=max(1, (os.cpu_count() or 2) - 1))
+    folders = procedural_objects(workdir, args.objects, categories=sorted(GENERATORS), seed=1)
     t_objects = time.perf_counter() - t
     t = time.perf_counter()
     lib, meta = build_library(folders, LibraryConfig(num_points=args.points))
