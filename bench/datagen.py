@@ -13,6 +13,7 @@ baseline measured in the same run is the C MuJoCo reference (``mjx_iad.sim.cpu``
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime
 import os
 import statistics
@@ -69,6 +70,7 @@ def main() -> int:
     ap.add_argument("--physics", choices=["A", "B"], default="A",
                     help="A: dt 0.01, 40+10 steps (default); B: dt 0.02, 20+5 steps, weld timeconst 0.2")
     ap.add_argument("--zbuffer", type=int, default=128, help="z-buffer resolution (pixels per side)")
+    ap.add_argument("--iterations", type=int, default=None, help="Newton iterations (default: SuctionConfig's)")
     ap.add_argument("--cpu-actions", type=int, default=200, help="actions for the C MuJoCo baseline (0: skip)")
     ap.add_argument("--workdir", default=None, help="where objects are generated (default: a temp dir)")
     ap.add_argument("--append", action="store_true", help="append the table to bench/RESULTS.md")
@@ -86,6 +88,8 @@ def main() -> int:
 
     suction = SuctionConfig() if args.physics == "A" else SuctionConfig(
         timestep=0.02, move_steps=20, settle_steps=5, weld_solref=(0.2, 1.0))
+    if args.iterations is not None:
+        suction = dataclasses.replace(suction, iterations=args.iterations)
     cfg = EngineConfig(suction=suction, camera=CameraConfig(height=args.zbuffer, width=args.zbuffer),
                        cloud=PointCloudConfig(num_points=args.cloud))
     workdir = Path(args.workdir or tempfile.mkdtemp(prefix="mjx_iad_bench_"))
@@ -100,7 +104,8 @@ def main() -> int:
     card = getattr(device, "device_kind", str(device))
     print(f"device: {card} x{jax.device_count()}; {len(folders)} objects from {len(meta.categories)} categories "
           f"(objects {t_objects:.0f} s, library {t_library:.0f} s); P={args.points} N={args.cloud} "
-          f"physics {args.physics} ({suction.num_steps} steps of {suction.timestep} s)", flush=True)
+          f"physics {args.physics} ({suction.num_steps} steps of {suction.timestep} s, {suction.iterations} Newton "
+          f"iterations)", flush=True)
 
     engine = Engine(cfg)
     rows = []
@@ -158,7 +163,8 @@ def main() -> int:
     lines = [f"\n### Interaction data throughput, {card}, {date}\n",
              f"`{cmd}` — {len(folders)} procedural objects from {len(meta.categories)} categories, P={args.points} "
              f"surface points, N={args.cloud} points per cloud, {args.zbuffer}x{args.zbuffer} z-buffer, physics "
-             f"{args.physics} ({suction.num_steps} steps of {suction.timestep} s), chunk {args.chunk}.\n",
+             f"{args.physics} ({suction.num_steps} steps of {suction.timestep} s, {suction.iterations} Newton iterations), "
+             f"chunk {args.chunk}.\n",
              "| B | pairs/s | valid pairs/s | ms / batch | x paper (~480/s) | x C MuJoCo 1 core | "
              "objects / categories in batch | valid | success | end state | detached |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -167,6 +173,7 @@ def main() -> int:
                      f"{rate / PAPER_PAIRS_PER_S:,.0f} | {rate / cpu:,.0f} | "
                      f"{objs} / {cats} | {st['valid']:.3f} | {st['success']:.3f} | {st['end_state']:.3f} | "
                      f"{st['detached']:.3f} |")
+    b = args.batches[len(args.batches) // 2]
     lines.append(f"\nStages at B={b}: sample+observe {b / t_obs:,.0f} pairs/s, sample+simulate {b / t_sim:,.0f} "
                  f"pairs/s, everything {b / t_all:,.0f} pairs/s. Baseline in the same run: C MuJoCo reference "
                  f"{cpu:,.0f} pairs/s on one CPU core (simulation only).\n")
@@ -176,7 +183,8 @@ def main() -> int:
         with open(ROOT / "bench" / "RESULTS.md", "a") as f:
             f.write(text)
     if os.environ.get("OUT"):
-        (Path(os.environ["OUT"]) / f"datagen_{args.physics}.md").write_text(text)
+        name = f"datagen_{args.physics}_P{args.points}_it{suction.iterations}.md"
+        (Path(os.environ["OUT"]) / name).write_text(text)
     return 0
 
 

@@ -59,6 +59,8 @@ def main() -> int:
     ap.add_argument("--real", type=Path, default=DEFAULT_REAL, help="folder of real PartNet-Mobility objects")
     ap.add_argument("--workdir", type=Path, default=None, help="where objects are converted (default: temp)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--soft-limits", action="store_true",
+                    help="measure MuJoCo's soft limits alone (SuctionConfig.project_limits=False)")
     ap.add_argument("--append", action="store_true", help="append the tables to bench/RESULTS.md")
     args = ap.parse_args()
 
@@ -76,8 +78,10 @@ def main() -> int:
     objs = objects(workdir, args.real)
     lib, meta = build_library([o[2] for o in objs], LibraryConfig(num_points=4096))
     lib = to_device(lib)
-    cfg = EngineConfig(camera=CameraConfig(height=64, width=64), cloud=PointCloudConfig(num_points=256),
-                       static_fraction=0.0)
+    from mjx_iad.sim.suction import SuctionConfig
+
+    cfg = EngineConfig(suction=SuctionConfig(project_limits=not args.soft_limits), static_fraction=0.0,
+                       camera=CameraConfig(height=64, width=64), cloud=PointCloudConfig(num_points=256))
     engine = Engine(cfg)
     suction = cfg.suction
 
@@ -148,7 +152,7 @@ def main() -> int:
              f"{sum(o[0] == 'PartNet-Mobility' for o in objs)} real), {args.actions} actions each from the engine's "
              f"sampler, {args.c_actions} of them replayed in C. Physics: dt {suction.timestep} s, "
              f"{suction.move_steps}+{suction.settle_steps} steps, max force {suction.max_force} N, stretch "
-             f"{suction.stretch} m. {t_all:.0f} s ({t_mjx:.0f} s for the MJX part, compile included).\n",
+             f"{suction.stretch} m, exact stops {'on' if suction.project_limits else 'OFF (soft limits only)'}. {t_all:.0f} s ({t_mjx:.0f} s for the MJX part, compile included).\n",
              "| objects | joints | actions | overshoot % of range p50 / p99 / max (MJX) | same in C | moved | "
              "detached | peak force / bound p99 / max | MJX vs C final q, % of range p99 / max |",
              "|---|---|---|---|---|---|---|---|---|"]

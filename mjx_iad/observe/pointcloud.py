@@ -5,7 +5,7 @@ A depth camera sees the front-most surface in each pixel. We project an object's
 each pixel's minimum over its 3x3 neighbourhood (so sparse front samples still occlude what lies
 behind them), and keep points within ``depth_tolerance`` of that depth. N points are then drawn
 among the visible ones with probability proportional to their projected area (``|cos| / z^2``), as
-a depth camera's pixels sample a surface. Pure JAX, static shapes: vmap it over environments.
+a depth camera's pixels sample a surface (systematic resampling: points come out in pool order). Pure JAX, static shapes: vmap it over environments.
 
 Output frame: camera (OpenCV: x right, y down, z forward), metres; normals face the camera.
 """
@@ -93,6 +93,19 @@ def visibility(points_c: jax.Array, normals_c: jax.Array, cam: CameraConfig, cfg
     return inside & (z <= z_front + cfg.depth_tolerance)
 
 
+def systematic_sample(key: jax.Array, weights: jax.Array, n: int) -> jax.Array:
+    """(n,) indices drawn with probability proportional to ``weights`` (P,) >= 0, by systematic resampling.
+
+    One uniform draw and a binary search per sample, O(P + n log P) (a Gumbel top-k needs P random
+    draws and a sort). An index with weight share s gets floor or ceil of n s copies, so there are no
+    repeats while every share is below 1/n, and repeats when fewer than n points carry weight.
+    Indices come out in increasing order. All-zero weights give index 0.
+    """
+    c = jnp.cumsum(weights)
+    pos = (jax.random.uniform(key) + jnp.arange(n)) * (c[-1] / n)
+    return jnp.minimum(jnp.searchsorted(c, pos, side="right"), weights.shape[0] - 1).astype(jnp.int32)
+
+
 def observe(key: jax.Array, points_w: jax.Array, normals_w: jax.Array, rgb: jax.Array, body: jax.Array,
             r_wc: jax.Array, eye: jax.Array, cam: CameraConfig, cfg: PointCloudConfig) -> tuple[PointCloud, jax.Array]:
     """Render one partial cloud from a surface pool posed in the world.
@@ -106,12 +119,8 @@ def observe(key: jax.Array, points_w: jax.Array, normals_w: jax.Array, rgb: jax.
     visible = visibility(pc, nc, cam, cfg)
     z = jnp.maximum(pc[:, 2], 1e-3)
     cos = jnp.abs(jnp.sum(nc * pc, axis=-1)) / jnp.linalg.norm(pc, axis=-1)
-    logw = jnp.log(jnp.maximum(cos, 0.05)) - 2 * jnp.log(z)
-    scores = jnp.where(visible, logw + jax.random.gumbel(key, logw.shape), -jnp.inf)
-    top, idx = jax.lax.top_k(scores, cfg.num_points)
-    ok = top > -jnp.inf
-    n_ok = jnp.maximum(jnp.sum(ok), 1)
-    idx = jnp.where(ok, idx, idx[jnp.arange(cfg.num_points) % n_ok])  # repeat when too few are visible
+    weight = jnp.where(visible, jnp.maximum(cos, 0.05) / z**2, 0.0)
+    idx = systematic_sample(key, weight, cfg.num_points)
     cloud = PointCloud(pc[idx], rgb[idx], nc[idx], body[idx], idx.astype(jnp.int32),
                        jnp.sum(visible).astype(jnp.int32))
     return cloud, visible

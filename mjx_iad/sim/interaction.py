@@ -24,7 +24,7 @@ from mujoco import mjx
 
 from mjx_iad import geometry as G
 from mjx_iad.observe.camera import CameraConfig, sample_camera, world_to_camera
-from mjx_iad.observe.pointcloud import PointCloud, PointCloudConfig, observe
+from mjx_iad.observe.pointcloud import PointCloud, PointCloudConfig, observe, systematic_sample
 from mjx_iad.sim import suction as S
 from mjx_iad.sim.kinematics import chain_pose
 from mjx_iad.sim.library import ObjectLibrary
@@ -196,7 +196,7 @@ class Engine:
         ka, kb = jax.random.split(key)
         static_pt = lib.static_body[st.obj][lib.point_body[st.obj]]
         candidates = visible & jnp.where(st.static, static_pt, st.moving)
-        idx = jnp.argmax(jnp.where(candidates, jax.random.gumbel(ka, candidates.shape), -jnp.inf))
+        idx = systematic_sample(ka, candidates.astype(jnp.float32), 1)[0]  # uniform among the candidates
         p = st.points[idx]
         n = st.normals[idx]
         n = n * jnp.where(jnp.dot(st.camera_position - p, n) >= 0, 1.0, -1.0)
