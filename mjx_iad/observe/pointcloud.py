@@ -59,10 +59,17 @@ def visibility(points_c: jax.Array, normals_c: jax.Array, cam: CameraConfig, cfg
     row = jnp.floor(uv[:, 1]).astype(jnp.int32)
     inside = (z > 1e-3) & (col >= 0) & (col < w) & (row >= 0) & (row < h)
     pix = jnp.where(inside, row * w + col, h * w)  # out-of-view points go to a dump slot
-    zbuf = jnp.full(h * w + 1, jnp.inf).at[pix].min(jnp.where(inside, z, jnp.inf))
-    is_front = inside & (z <= zbuf[pix])
-    winner = jnp.full(h * w + 1, -1, jnp.int32).at[pix].max(
-        jnp.where(is_front, jnp.arange(points_c.shape[0], dtype=jnp.int32), -1))[:-1]
+    # One integer scatter-min finds each pixel's nearest sample: key = quantised depth (high bits) |
+    # point index (low bits). Integer atomics are native on GPUs (float min is a compare-and-swap loop)
+    # and the winner's index comes with its depth, so no second scatter is needed.
+    n = points_c.shape[0]
+    idx_bits = max(1, (n - 1).bit_length())
+    depth_levels = (1 << (31 - idx_bits)) - 1
+    z_far = 2.0 * cam.distance  # depths quantise over [0, z_far]: 2 * 5 m / 2^17 = 0.08 mm at P = 16384
+    zq = jnp.clip(z / z_far * depth_levels, 0, depth_levels - 1).astype(jnp.int32)
+    key = jnp.where(inside, (zq << idx_bits) | jnp.arange(n, dtype=jnp.int32), jnp.iinfo(jnp.int32).max)
+    best = jnp.full(h * w + 1, jnp.iinfo(jnp.int32).max, jnp.int32).at[pix].min(key)[:-1]
+    winner = jnp.where(best < jnp.iinfo(jnp.int32).max, best & ((1 << idx_bits) - 1), -1)
     plane_n = jnp.where((winner >= 0)[:, None], normals_c[winner], 0.0).reshape(h, w, 3)
     plane_d = jnp.where(winner >= 0, jnp.sum(normals_c[winner] * points_c[winner], -1), 0.0).reshape(h, w)
     # Ray through every pixel centre (camera frame, z = 1).
