@@ -28,9 +28,7 @@ import json
 import logging
 import os
 import re
-import shutil
 import sys
-import tempfile
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -39,6 +37,7 @@ import mujoco
 import numpy as np
 
 from converters import meshes as M
+from converters.atomic import atomic_folder
 from converters.errors import InputError
 from converters.kinematics import BodyPlan, body_plan, link_poses, rest_value
 from converters.urdf import Geometry, Inertial, Origin, Robot, parse_urdf
@@ -581,10 +580,7 @@ def convert(src: str | Path, outdir: str | Path, opts: ConvertOptions = ConvertO
         raise InputError(None, "--collision", f"unknown mode '{opts.collision}'", f"use one of {COLLISION_MODES}")
     source = resolve_source(src)
     robot = parse_urdf(source.urdf)
-    outdir = Path(outdir)
-    outdir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{outdir.name}.tmp-", dir=outdir.parent))
-    try:
+    with atomic_folder(outdir) as tmp:
         summary = build_mjcf(robot, source, tmp, opts)
         try:
             model = mujoco.MjModel.from_xml_path(str(tmp / "model.xml"))
@@ -594,16 +590,6 @@ def convert(src: str | Path, outdir: str | Path, opts: ConvertOptions = ConvertO
                              "check the named mesh/element in the URDF") from None
         summary = _finish_summary(summary, model)
         (tmp / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
-        if outdir.exists():
-            old = outdir.with_name(f".{outdir.name}.old-{os.getpid()}")
-            outdir.rename(old)
-            tmp.rename(outdir)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            tmp.rename(outdir)
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp, ignore_errors=True)
     return summary
 
 

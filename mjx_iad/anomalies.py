@@ -78,7 +78,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import shutil
 import sys
 import tempfile
@@ -89,6 +88,7 @@ from pathlib import Path
 
 import numpy as np
 
+from converters.atomic import atomic_folder
 from converters.errors import InputError
 from converters.kinematics import axis_angle_matrix, is_helper, joint_motion, link_poses, rest_value
 from converters.urdf import Dynamics, Joint, Limit, Link, Origin, Robot, parse_urdf, to_xml, validate_tree
@@ -661,9 +661,7 @@ def inject(src_folder: str | Path, out_folder: str | Path, type: str, part_link:
     text = to_xml(new_robot)
     parse_urdf_text_check(text, urdf)
 
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
-    try:
+    with atomic_folder(out) as tmp:
         skip = {urdf.name, "anomaly.json"}
         for item in sorted(src.iterdir()):
             if item.name in skip:
@@ -674,16 +672,6 @@ def inject(src_folder: str | Path, out_folder: str | Path, type: str, part_link:
                 shutil.copy2(item, tmp / item.name)
         (tmp / "mobility.urdf").write_text(text)
         (tmp / "anomaly.json").write_text(json.dumps(record, indent=1, sort_keys=True) + "\n")
-        if out.exists():
-            old = out.with_name(f".{out.name}.old-{os.getpid()}")
-            out.rename(old)
-            tmp.rename(out)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            tmp.rename(out)
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp, ignore_errors=True)
     return record
 
 

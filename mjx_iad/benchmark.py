@@ -62,6 +62,7 @@ from pathlib import Path
 
 import numpy as np
 
+from converters.atomic import atomic_folder
 from converters.errors import InputError
 from converters.kinematics import is_helper
 from converters.urdf import Robot, parse_urdf
@@ -356,9 +357,7 @@ def build(out: str | Path, seed: int = 0, scale: str = "small", from_urdf: list[
     tasks.sort(key=lambda t: (order[t.split], t.source != "procedural", t.id if t.source != "procedural" else ""))
     log(f"planned {len(tasks)} objects in {time.perf_counter() - t0:.1f} s")
 
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
-    try:
+    with atomic_folder(out) as tmp:
         (tmp / ".work").mkdir()
         t1 = time.perf_counter()
         results = _run_pool(_write_task, [(t, str(tmp)) for t in tasks], workers)
@@ -387,16 +386,6 @@ def build(out: str | Path, seed: int = 0, scale: str = "small", from_urdf: list[
         build_info = {"seed": seed, "scale": scale, "convert": convert, "twins": twins,
                       "from_urdf": [f.name for f in folders], "counts": summarize(rows)["splits"]}
         (tmp / "build.json").write_text(json.dumps(build_info, indent=1, sort_keys=True) + "\n")
-        if out.exists():
-            old = out.with_name(f".{out.name}.old-{os.getpid()}")
-            out.rename(old)
-            tmp.rename(out)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            tmp.rename(out)
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp, ignore_errors=True)
     if convert and any(r.get("mjcf") is None for r in rows):
         raise ConvertFailed(sum(r.get("mjcf") is None for r in rows))
     return rows
