@@ -98,3 +98,16 @@ def test_cli_process_prints_one_line_and_exits_2(cabinet, tmp_path):
     assert proc.returncode == 2
     assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr
     assert proc.stderr.startswith("urdf2mjcf: error: ") and "link_2.obj" in proc.stderr
+
+
+def test_convex_decomposition_needs_coacd(capsys, tmp_path):
+    """--collision decompose uses the optional coacd package; without it the error says how to get it."""
+    try:
+        import coacd  # noqa: F401
+    except ImportError:
+        code = main([str(TWO_LINK), "-o", str(tmp_path / "o"), "--collision", "decompose"])
+        err = capsys.readouterr().err
+        assert code == 2 and "coacd" in err and "pip install coacd" in err
+        assert not (tmp_path / "o").exists()
+    else:
+        assert main([str(TWO_LINK), "-o", str(tmp_path / "o"), "--collision", "decompose"]) == 0
