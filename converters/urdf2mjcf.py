@@ -540,21 +540,29 @@ def build_mjcf(robot: Robot, source: Source, outdir: Path, opts: ConvertOptions)
     }
 
 
+def visual_vertices(model: mujoco.MjModel, data: mujoco.MjData, body: int | None = None) -> np.ndarray:
+    """(V, 3) world-frame mesh vertices of the visual geoms (group 2), of one body or of all, posed by ``data``."""
+    pts = [np.zeros((0, 3))]
+    for g in range(model.ngeom):
+        if model.geom_group[g] != VISUAL_GROUP or model.geom_type[g] != mujoco.mjtGeom.mjGEOM_MESH:
+            continue
+        if body is not None and model.geom_bodyid[g] != body:
+            continue
+        mid = model.geom_dataid[g]
+        v = model.mesh_vert[model.mesh_vertadr[mid]:model.mesh_vertadr[mid] + model.mesh_vertnum[mid]]
+        pts.append(v @ data.geom_xmat[g].reshape(3, 3).T + data.geom_xpos[g])
+    return np.concatenate(pts)
+
+
 def visual_bounds(model: mujoco.MjModel, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray] | None:
     """World-frame axis-aligned bounds (min, max) of the visual geoms (group 2) in ``data``'s pose."""
-    pts = []
-    for g in range(model.ngeom):
-        if model.geom_group[g] != VISUAL_GROUP:
-            continue
-        if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH:
-            mid = model.geom_dataid[g]
-            v = model.mesh_vert[model.mesh_vertadr[mid]:model.mesh_vertadr[mid] + model.mesh_vertnum[mid]]
-            pts.append(v @ data.geom_xmat[g].reshape(3, 3).T + data.geom_xpos[g])
-        else:
+    pts = [visual_vertices(model, data)]
+    for g in range(model.ngeom):  # primitives: their bounding spheres
+        if model.geom_group[g] == VISUAL_GROUP and model.geom_type[g] != mujoco.mjtGeom.mjGEOM_MESH:
             pts.append(data.geom_xpos[g][None] + np.array([-1, 1])[:, None] * model.geom_rbound[g])
-    if not pts:
-        return None
     p = np.concatenate(pts)
+    if len(p) == 0:
+        return None
     return p.min(axis=0), p.max(axis=0)
 
 

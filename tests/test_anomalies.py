@@ -28,7 +28,7 @@ from scipy.spatial.transform import Rotation
 
 from converters.errors import InputError
 from converters.urdf import parse_urdf
-from converters.urdf2mjcf import convert
+from converters.urdf2mjcf import convert, visual_vertices
 from mjx_iad import anomalies as A
 from mjx_iad.objects.registry import generate
 from mjx_iad.sim.cpu import CpuSim
@@ -67,14 +67,7 @@ CASES = [
 
 
 def _body_points(m: mujoco.MjModel, d: mujoco.MjData, body: int) -> np.ndarray:
-    pts = []
-    for g in range(m.ngeom):
-        if m.geom_bodyid[g] != body or m.geom_group[g] != 2 or m.geom_type[g] != mujoco.mjtGeom.mjGEOM_MESH:
-            continue
-        mid = m.geom_dataid[g]
-        v = m.mesh_vert[m.mesh_vertadr[mid]:m.mesh_vertadr[mid] + m.mesh_vertnum[mid]]
-        pts.append(v @ d.geom_xmat[g].reshape(3, 3).T + d.geom_xpos[g])
-    return np.concatenate(pts)
+    return visual_vertices(m, d, body)
 
 
 def _rest_data(m):

@@ -12,7 +12,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from converters.urdf2mjcf import convert
+from converters.urdf2mjcf import convert, visual_vertices
 from mjx_iad.objects.registry import GENERATORS, TEST_CATEGORIES, TRAIN_CATEGORIES, generate
 from mjx_iad.objects.storage import two_link_cabinet
 from tests.conftest import TWO_LINK
@@ -83,14 +83,7 @@ def test_generates_converts_and_loads(objects, category):
 
 
 def _body_vertices(m: mujoco.MjModel, d: mujoco.MjData, body: int) -> np.ndarray:
-    pts = []
-    for g in range(m.ngeom):
-        if m.geom_bodyid[g] != body or m.geom_group[g] != 2 or m.geom_type[g] != mujoco.mjtGeom.mjGEOM_MESH:
-            continue
-        mid = m.geom_dataid[g]
-        v = m.mesh_vert[m.mesh_vertadr[mid]:m.mesh_vertadr[mid] + m.mesh_vertnum[mid]]
-        pts.append(v @ d.geom_xmat[g].reshape(3, 3).T + d.geom_xpos[g])
-    return np.concatenate(pts)
+    return visual_vertices(m, d, body)
 
 
 @pytest.mark.parametrize("category", CATEGORIES)
