@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import mujoco
 import numpy as np
 
 from converters.urdf import Joint, Robot
@@ -18,6 +19,13 @@ def axis_angle_matrix(axis: np.ndarray, angle: float) -> np.ndarray:
     x, y, z = axis
     k = np.array([[0, -z, y], [z, 0, -x], [-y, x, 0]])
     return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * (k @ k)
+
+
+def quat_from_matrix(rot: np.ndarray) -> np.ndarray:
+    """(4,) MuJoCo quaternion (w, x, y, z) of a (3, 3) rotation, float64."""
+    q = np.zeros(4)
+    mujoco.mju_mat2Quat(q, np.ascontiguousarray(rot, dtype=np.float64).reshape(-1))
+    return q
 
 
 def joint_motion(joint: Joint, q: float) -> np.ndarray:

@@ -39,7 +39,7 @@ import numpy as np
 from converters import meshes as M
 from converters.atomic import atomic_folder
 from converters.errors import InputError
-from converters.kinematics import BodyPlan, body_plan, link_poses, rest_value
+from converters.kinematics import BodyPlan, body_plan, link_poses, quat_from_matrix, rest_value
 from converters.urdf import Geometry, Inertial, Origin, Robot, parse_urdf
 
 log = logging.getLogger(__name__)
@@ -260,17 +260,11 @@ def _vec(values) -> str:
     return " ".join(_num(v) for v in values)
 
 
-def _quat(rot: np.ndarray) -> np.ndarray:
-    q = np.zeros(4)
-    mujoco.mju_mat2Quat(q, np.ascontiguousarray(rot, dtype=np.float64).reshape(-1))
-    return q
-
-
 def _pose_attrs(t: np.ndarray) -> dict[str, str]:
     attrs = {}
     if np.linalg.norm(t[:3, 3]) > 0:
         attrs["pos"] = _vec(t[:3, 3])
-    q = _quat(t[:3, :3])
+    q = quat_from_matrix(t[:3, :3])
     if np.abs(q - np.array([1, 0, 0, 0])).max() > 1e-12:
         attrs["quat"] = _vec(q)
     return attrs

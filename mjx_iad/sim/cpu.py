@@ -14,6 +14,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from converters.kinematics import quat_from_matrix
 from mjx_iad.sim import suction as S
 
 
@@ -26,19 +27,13 @@ class CpuRollout:
     peak_force: float
 
 
-def _quat_from_mat(r: np.ndarray) -> np.ndarray:
-    q = np.zeros(4)
-    mujoco.mju_mat2Quat(q, np.ascontiguousarray(r).reshape(-1))
-    return q
-
-
 def gripper_quat(normal: np.ndarray) -> np.ndarray:
     """Numpy twin of geometry.gripper_quat: z axis along -normal."""
     z = -normal / np.linalg.norm(normal)
     ref = np.array([1.0, 0, 0]) if abs(z[0]) < 0.9 else np.array([0, 1.0, 0])
     x = np.cross(ref, z)
     x /= np.linalg.norm(x)
-    return _quat_from_mat(np.stack([x, np.cross(z, x), z], axis=1))
+    return quat_from_matrix(np.stack([x, np.cross(z, x), z], axis=1))
 
 
 class CpuSim:

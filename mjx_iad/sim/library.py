@@ -24,6 +24,7 @@ import numpy as np
 from flax import struct
 
 from converters.errors import InputError
+from converters.kinematics import quat_from_matrix
 from mjx_iad.observe.surface import sample_surface
 from mjx_iad.sim.template import JOINT_KIND, UNLIMITED, TemplateConfig, UnsupportedChain, map_chain
 
@@ -118,9 +119,7 @@ def _composite_inertia(m: mujoco.MjModel, d: mujoco.MjData, bodies: list[int], f
     w, v = np.linalg.eigh(0.5 * (i_local + i_local.T))
     if np.linalg.det(v) < 0:
         v[:, 0] *= -1
-    q = np.zeros(4)
-    mujoco.mju_mat2Quat(q, v.reshape(-1))
-    return mass, frame_mat.T @ (com_w - frame_pos), q, np.maximum(w, 1e-9)
+    return mass, frame_mat.T @ (com_w - frame_pos), quat_from_matrix(v), np.maximum(w, 1e-9)
 
 
 def _parts(m: mujoco.MjModel, d: mujoco.MjData, tcfg: TemplateConfig, where: str) -> list[_Part]:

@@ -47,7 +47,6 @@ class SuctionConfig:
     # Joint limits: 0.95/0.99 (0.99/0.999 is too stiff for float32 MJX to match float64 C).
     limit_solimp: tuple[float, float, float, float, float] = (0.95, 0.99, 0.001, 0.5, 2.0)
     limit_timeconst: float = 0.02  # direct-mode limit solref, see limit_solref()
-    limit_dampratio: float = 1.0
     project_limits: bool = True  # after each step, clamp joints into range and stop them (an inelastic stop)
     max_force: float = 50.0  # newtons: the cup's force bound
     lateral_stiffness: float = 0.1  # cup stiffness across its axis / along it (oblique pulls, bellows cups)
@@ -87,7 +86,7 @@ def limit_solref(cfg: SuctionConfig, damping, invweight, xp=jnp):
     """
     tc = max(cfg.limit_timeconst, 2 * cfg.timestep)
     rho = 1 + cfg.timestep * damping * invweight
-    return xp.stack([-rho / tc**2, -2 * cfg.limit_dampratio * rho / tc], axis=-1)
+    return xp.stack([-rho / tc**2, -2 * rho / tc], axis=-1)
 
 
 def project_limits(q, qvel, lo, hi, xp=jnp):

@@ -20,8 +20,7 @@ import numpy as np
 from mjx_iad.sim.suction import SuctionConfig
 
 KINDS = {"hinge": 0, "slide": 1}
-JOINT_KIND = {"revolute": "hinge", "continuous": "hinge", "prismatic": "slide",
-              int(mujoco.mjtJoint.mjJNT_HINGE): "hinge", int(mujoco.mjtJoint.mjJNT_SLIDE): "slide"}
+JOINT_KIND = {int(mujoco.mjtJoint.mjJNT_HINGE): "hinge", int(mujoco.mjtJoint.mjJNT_SLIDE): "slide"}
 UNLIMITED = 1.0e3  # range used for continuous joints (limits are static in MJX)
 
 
