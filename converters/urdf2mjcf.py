@@ -12,7 +12,10 @@ What the model looks like (docs/engine.md has the rationale):
   link's body, which then carries both joints); the root link is fixed to the world;
 - ``angle="radian"``; revolute -> limited hinge, continuous -> unlimited hinge, prismatic -> slide;
   axes are normalised; a ``rest`` keyframe puts every joint at 0 clipped into its range;
-- visuals: one mesh per material (OBJ colours and textures), geom group 2, no contacts;
+- visuals: one mesh per material (OBJ colours and textures), geom group 2, no contacts; each visual
+  mesh also gets a reversed-winding copy in geom group 1 (``--single-sided`` drops them): PartNet
+  meshes are thin one-sided shells, often wound inwards, and renderers cull back faces, so the copy
+  lets a camera see both sides of every shell. Point samplers read group 2 only (each surface once);
   collisions: geom group 3 (same meshes, thin boxes for flat ones, or none / convex pieces);
 - inertia from the URDF ``<inertial>`` if given, else from geometry: solid density for closed
   meshes, a shell of ``shell_thickness`` for open or flat ones, with floors on mass and inertia;
@@ -46,6 +49,7 @@ log = logging.getLogger(__name__)
 
 COLLISION_MODES = ("mesh", "none", "decompose")
 VISUAL_GROUP, COLLISION_GROUP = 2, 3
+BACKFACE_GROUP = 1  # reversed copies of the visual meshes: drawn (MuJoCo's viewer shows 0-2), never sampled
 LOCKED_HALF_WIDTH = 1e-6  # rad or m: a URDF joint with lower == upper becomes this narrow a range
 
 
@@ -65,6 +69,7 @@ class ConvertOptions:
     collision: str = "mesh"  # mesh | none | decompose
     self_collision: bool = False
     normalize: float | None = None  # target bounding-box diagonal; None keeps URDF units
+    double_sided: bool = True  # add a reversed-winding copy of every visual mesh (geom group 1)
 
 
 @dataclass
@@ -95,8 +100,9 @@ def resolve_source(src: str | Path) -> Source:
         if not urdf.is_file():
             candidates = sorted(src.glob("*.urdf"))
             if len(candidates) != 1:
-                raise InputError(src, None, "folder has no mobility.urdf",
-                                 "pass a PartNet-Mobility folder or a .urdf file")
+                raise InputError(
+                    src, None, "folder has no mobility.urdf", "pass a PartNet-Mobility folder or a .urdf file"
+                )
             urdf = candidates[0]
     elif src.is_file():
         urdf = src
@@ -166,8 +172,10 @@ class _MeshCache:
             return np.asarray(tm.vertices), np.asarray(tm.faces)
         parts = self.parts(g, element)
         offsets = np.cumsum([0] + [len(p.vertices) for p in parts[:-1]])
-        return (np.concatenate([p.vertices for p in parts]),
-                np.concatenate([p.faces + o for p, o in zip(parts, offsets, strict=True)]))
+        return (
+            np.concatenate([p.vertices for p in parts]),
+            np.concatenate([p.faces + o for p, o in zip(parts, offsets, strict=True)]),
+        )
 
 
 def _transform(vertices: np.ndarray, origin: Origin) -> np.ndarray:
@@ -175,7 +183,9 @@ def _transform(vertices: np.ndarray, origin: Origin) -> np.ndarray:
     return vertices @ t[:3, :3].T + t[:3, 3]
 
 
-def link_mass_properties(robot: Robot, link: str, cache: _MeshCache, opts: ConvertOptions) -> M.MassProperties:
+def link_mass_properties(
+    robot: Robot, link: str, cache: _MeshCache, opts: ConvertOptions
+) -> M.MassProperties:
     """Mass properties in the link frame: the URDF's if given, else from collision (or visual) geometry."""
     lk = robot.link(link)
     if lk.inertial is not None:
@@ -188,7 +198,7 @@ def link_mass_properties(robot: Robot, link: str, cache: _MeshCache, opts: Conve
     total = None
     for i, el in enumerate(sources):
         what = "collision" if lk.collisions else "visual"
-        v, f = cache.merged(el.geometry, f"<link name=\"{link}\">/{what}[{i}]")
+        v, f = cache.merged(el.geometry, f'<link name="{link}">/{what}[{i}]')
         mp = M.mesh_mass_properties(_transform(v, el.origin), f, opts.density, opts.shell_thickness)
         if mp is not None:
             total = mp if total is None else total + mp
@@ -209,20 +219,31 @@ def scale_robot(robot: Robot, s: float) -> Robot:
         return Origin(tuple(s * x for x in o.xyz), o.rpy)
 
     def sg(g: Geometry) -> Geometry:
-        return replace(g, scale=tuple(s * x for x in g.scale),
-                       size=None if g.size is None else tuple(s * x for x in g.size),
-                       radius=None if g.radius is None else s * g.radius,
-                       length=None if g.length is None else s * g.length)
+        return replace(
+            g,
+            scale=tuple(s * x for x in g.scale),
+            size=None if g.size is None else tuple(s * x for x in g.size),
+            radius=None if g.radius is None else s * g.radius,
+            length=None if g.length is None else s * g.length,
+        )
 
     links = []
     for lk in robot.links:
         inertial = lk.inertial
         if inertial is not None:
-            inertial = Inertial(inertial.mass * s**3, tuple(v * s**5 for v in inertial.inertia), so(inertial.origin))
-        links.append(replace(lk, inertial=inertial,
-                             visuals=tuple(replace(v, origin=so(v.origin), geometry=sg(v.geometry)) for v in lk.visuals),
-                             collisions=tuple(replace(c, origin=so(c.origin), geometry=sg(c.geometry))
-                                              for c in lk.collisions)))
+            inertial = Inertial(
+                inertial.mass * s**3, tuple(v * s**5 for v in inertial.inertia), so(inertial.origin)
+            )
+        links.append(
+            replace(
+                lk,
+                inertial=inertial,
+                visuals=tuple(replace(v, origin=so(v.origin), geometry=sg(v.geometry)) for v in lk.visuals),
+                collisions=tuple(
+                    replace(c, origin=so(c.origin), geometry=sg(c.geometry)) for c in lk.collisions
+                ),
+            )
+        )
     joints = []
     for j in robot.joints:
         limit = j.limit
@@ -238,7 +259,7 @@ def rest_bbox(robot: Robot, cache: _MeshCache) -> tuple[np.ndarray, np.ndarray]:
     points = []
     for lk in robot.links:
         for i, vis in enumerate(lk.visuals):
-            v, _ = cache.merged(vis.geometry, f"<link name=\"{lk.name}\">/visual[{i}]")
+            v, _ = cache.merged(vis.geometry, f'<link name="{lk.name}">/visual[{i}]')
             t = poses[lk.name]
             points.append(_transform(v, vis.origin) @ t[:3, :3].T + t[:3, 3])
     if not points:
@@ -292,11 +313,15 @@ def _material(assets: _Assets, rgba, texture_png: bytes | None, texture_key: str
     return assets.materials[key]
 
 
-def _write_visuals(robot, plan: BodyPlan, body: ET.Element, cache, assets: _Assets, outdir: Path) -> int:
+def _write_visuals(
+    robot, plan: BodyPlan, body: ET.Element, cache, assets: _Assets, outdir: Path, double_sided: bool = True
+) -> int:
+    """Visual geoms of one link (group 2) and, if ``double_sided``, their back faces (group 1); returns
+    the number of group-2 geoms."""
     lk = robot.link(plan.link)
     count = 0
     for i, vis in enumerate(lk.visuals):
-        element = f"<link name=\"{lk.name}\">/visual[{i}]"
+        element = f'<link name="{lk.name}">/visual[{i}]'
         label = _safe(vis.name) if vis.name else "visual"
         base = f"{plan.link}/{i}_{label}"
         pose = _pose_attrs(vis.origin.matrix())
@@ -305,8 +330,16 @@ def _write_visuals(robot, plan: BodyPlan, body: ET.Element, cache, assets: _Asse
             urdf_mat = robot.material(vis.material) if vis.material else None
             rgba = urdf_mat.rgba if urdf_mat is not None and urdf_mat.rgba is not None else M.DEFAULT_RGBA
             size = _primitive_size(g)
-            ET.SubElement(body, "geom", name=base, type=g.kind, size=size, material=_material(assets, rgba, None, None),
-                          **{"class": "visual"}, **pose)
+            ET.SubElement(
+                body,
+                "geom",
+                name=base,
+                type=g.kind,
+                size=size,
+                material=_material(assets, rgba, None, None),
+                **{"class": "visual"},
+                **pose,
+            )
             count += 1
             continue
         for k, part in enumerate(cache.parts(vis.geometry, element)):
@@ -322,8 +355,33 @@ def _write_visuals(robot, plan: BodyPlan, body: ET.Element, cache, assets: _Asse
             if urdf_mat is not None and urdf_mat.rgba is not None and part.texture_png is None:
                 rgba = urdf_mat.rgba  # URDF <material> colour overrides an untextured OBJ
             mat = _material(assets, rgba, part.texture_png, part.texture_key)
-            ET.SubElement(body, "geom", name=f"{base}/{k}", type="mesh", mesh=mesh_name, material=mat,
-                          **{"class": "visual"}, **pose)
+            ET.SubElement(
+                body,
+                "geom",
+                name=f"{base}/{k}",
+                type="mesh",
+                mesh=mesh_name,
+                material=mat,
+                **{"class": "visual"},
+                **pose,
+            )
+            if double_sided:
+                # Same vertices, UVs and material, opposite winding: whichever side faces the camera,
+                # one of the two copies is front-facing (the other is culled, so they never z-fight).
+                M.write_obj(
+                    outdir / "meshes" / f"{mesh_name}_back.obj", part.vertices, part.faces[:, ::-1], part.uv
+                )
+                assets.meshes.append((f"{mesh_name}_back", f"{mesh_name}_back.obj"))
+                ET.SubElement(
+                    body,
+                    "geom",
+                    name=f"{base}/{k}/back",
+                    type="mesh",
+                    mesh=f"{mesh_name}_back",
+                    material=mat,
+                    **{"class": "visual_back"},
+                    **pose,
+                )
             count += 1
     return count
 
@@ -343,20 +401,23 @@ def _obb_box(vertices: np.ndarray, min_thickness: float) -> tuple[np.ndarray, np
     return t, np.maximum((hi - lo) / 2, min_thickness / 2)
 
 
-def _write_collisions(robot, plan: BodyPlan, body: ET.Element, cache, assets: _Assets, outdir: Path,
-                      opts: ConvertOptions) -> int:
+def _write_collisions(
+    robot, plan: BodyPlan, body: ET.Element, cache, assets: _Assets, outdir: Path, opts: ConvertOptions
+) -> int:
     if opts.collision == "none":
         return 0
     lk = robot.link(plan.link)
     count = 0
     for i, col in enumerate(lk.collisions):
-        element = f"<link name=\"{lk.name}\">/collision[{i}]"
+        element = f'<link name="{lk.name}">/collision[{i}]'
         name = f"{plan.link}/collision{i}"
         pose = col.origin.matrix()
         g = col.geometry
         if g.kind != "mesh":
             size = _primitive_size(g)
-            ET.SubElement(body, "geom", name=name, type=g.kind, size=size, **{"class": "collision"}, **_pose_attrs(pose))
+            ET.SubElement(
+                body, "geom", name=name, type=g.kind, size=size, **{"class": "collision"}, **_pose_attrs(pose)
+            )
             count += 1
             continue
         v, f = cache.merged(g, element)
@@ -368,14 +429,28 @@ def _write_collisions(robot, plan: BodyPlan, body: ET.Element, cache, assets: _A
             if M.is_degenerate(pv) or M.is_flat(pv):
                 # MuJoCo cannot hull a flat mesh: a thin box of the same extent collides the same way.
                 t, half = _obb_box(pv, min_thickness=0.002)
-                ET.SubElement(body, "geom", name=pname, type="box", size=_vec(half), **{"class": "collision"},
-                              **_pose_attrs(pose @ t))
+                ET.SubElement(
+                    body,
+                    "geom",
+                    name=pname,
+                    type="box",
+                    size=_vec(half),
+                    **{"class": "collision"},
+                    **_pose_attrs(pose @ t),
+                )
             else:
                 mesh_name = f"{_safe(plan.link)}_c{i}_{k}"
                 M.write_obj(outdir / "meshes" / f"{mesh_name}.obj", pv, pf)
                 assets.meshes.append((mesh_name, f"{mesh_name}.obj"))
-                ET.SubElement(body, "geom", name=pname, type="mesh", mesh=mesh_name, **{"class": "collision"},
-                              **_pose_attrs(pose))
+                ET.SubElement(
+                    body,
+                    "geom",
+                    name=pname,
+                    type="mesh",
+                    mesh=mesh_name,
+                    **{"class": "collision"},
+                    **_pose_attrs(pose),
+                )
             count += 1
     return count
 
@@ -384,16 +459,25 @@ def _decompose(v: np.ndarray, f: np.ndarray, element: str) -> list[tuple[np.ndar
     try:
         import coacd  # optional: pip install coacd
     except ImportError:
-        raise InputError(None, element, "--collision decompose needs the 'coacd' package",
-                         "pip install coacd, or use --collision mesh") from None
+        raise InputError(
+            None,
+            element,
+            "--collision decompose needs the 'coacd' package",
+            "pip install coacd, or use --collision mesh",
+        ) from None
     parts = coacd.run_coacd(coacd.Mesh(v, f), threshold=0.05)
     return [(np.asarray(pv), np.asarray(pf)) for pv, pf in parts]
 
 
 def _inertial_el(body: ET.Element, mp: M.MassProperties) -> None:
     i = mp.inertia
-    ET.SubElement(body, "inertial", pos=_vec(mp.com), mass=_num(mp.mass),
-                  fullinertia=_vec([i[0, 0], i[1, 1], i[2, 2], i[0, 1], i[0, 2], i[1, 2]]))
+    ET.SubElement(
+        body,
+        "inertial",
+        pos=_vec(mp.com),
+        mass=_num(mp.mass),
+        fullinertia=_vec([i[0, 0], i[1, 1], i[2, 2], i[0, 1], i[0, 2], i[1, 2]]),
+    )
 
 
 def build_mjcf(robot: Robot, source: Source, outdir: Path, opts: ConvertOptions) -> dict:
@@ -415,16 +499,47 @@ def build_mjcf(robot: Robot, source: Source, outdir: Path, opts: ConvertOptions)
     assets = _Assets()
     plans = body_plan(robot)
     root = ET.Element("mujoco", model=_safe(robot.name))
-    ET.SubElement(root, "compiler", angle="radian", meshdir="meshes", texturedir="textures", autolimits="true",
-                  inertiafromgeom="false", balanceinertia="true")
+    ET.SubElement(
+        root,
+        "compiler",
+        angle="radian",
+        meshdir="meshes",
+        texturedir="textures",
+        autolimits="true",
+        inertiafromgeom="false",
+        balanceinertia="true",
+    )
     ET.SubElement(root, "option", timestep="0.01", integrator="Euler")
     visual = ET.SubElement(root, "visual")
-    ET.SubElement(visual, "headlight", ambient="0.35 0.35 0.35", diffuse="0.55 0.55 0.55", specular="0.1 0.1 0.1")
+    ET.SubElement(
+        visual, "headlight", ambient="0.35 0.35 0.35", diffuse="0.55 0.55 0.55", specular="0.1 0.1 0.1"
+    )
     default = ET.SubElement(root, "default")
-    ET.SubElement(ET.SubElement(default, "default", **{"class": "visual"}), "geom", group=str(VISUAL_GROUP),
-                  contype="0", conaffinity="0", mass="0")
-    ET.SubElement(ET.SubElement(default, "default", **{"class": "collision"}), "geom", group=str(COLLISION_GROUP),
-                  contype="1", conaffinity="1", mass="0", rgba="0.5 0.5 0.9 0.3")
+    ET.SubElement(
+        ET.SubElement(default, "default", **{"class": "visual"}),
+        "geom",
+        group=str(VISUAL_GROUP),
+        contype="0",
+        conaffinity="0",
+        mass="0",
+    )
+    ET.SubElement(
+        ET.SubElement(default, "default", **{"class": "visual_back"}),
+        "geom",
+        group=str(BACKFACE_GROUP),
+        contype="0",
+        conaffinity="0",
+        mass="0",
+    )
+    ET.SubElement(
+        ET.SubElement(default, "default", **{"class": "collision"}),
+        "geom",
+        group=str(COLLISION_GROUP),
+        contype="1",
+        conaffinity="1",
+        mass="0",
+        rgba="0.5 0.5 0.9 0.3",
+    )
     asset_el = ET.SubElement(root, "asset")
     world = ET.SubElement(root, "worldbody")
     ET.SubElement(world, "light", name="top", pos="0 0 6", dir="0 0 -1", directional="true")
@@ -446,7 +561,11 @@ def build_mjcf(robot: Robot, source: Source, outdir: Path, opts: ConvertOptions)
         for (pos, axis), j in zip(plan.joint_frames(), plan.chain, strict=True):
             if not j.movable:
                 continue
-            attrs = {"name": j.name, "type": "slide" if j.type == "prismatic" else "hinge", "axis": _vec(axis)}
+            attrs = {
+                "name": j.name,
+                "type": "slide" if j.type == "prismatic" else "hinge",
+                "axis": _vec(axis),
+            }
             if np.linalg.norm(pos) > 0:
                 attrs["pos"] = _vec(pos)
             if j.range is not None:
@@ -455,7 +574,9 @@ def build_mjcf(robot: Robot, source: Source, outdir: Path, opts: ConvertOptions)
                     # A locked (jammed) joint: MuJoCo needs lower < upper, so widen it imperceptibly.
                     mid = (lo + hi) / 2
                     lo, hi = mid - LOCKED_HALF_WIDTH, mid + LOCKED_HALF_WIDTH
-                    assets.warnings.append(f"<joint name=\"{j.name}\">: zero range widened to +-{LOCKED_HALF_WIDTH}")
+                    assets.warnings.append(
+                        f'<joint name="{j.name}">: zero range widened to +-{LOCKED_HALF_WIDTH}'
+                    )
                 attrs["range"] = _vec((lo, hi))
                 attrs["limited"] = "true"
             else:
@@ -468,10 +589,18 @@ def build_mjcf(robot: Robot, source: Source, outdir: Path, opts: ConvertOptions)
             if opts.armature > 0:
                 attrs["armature"] = _num(opts.armature)
             ET.SubElement(body, "joint", **attrs)
-        nvis = _write_visuals(robot, plan, body, cache, assets, outdir)
+        nvis = _write_visuals(robot, plan, body, cache, assets, outdir, opts.double_sided)
         ncol = _write_collisions(robot, plan, body, cache, assets, outdir, opts)
-        body_rows.append({"name": plan.link, "parent": plan.parent_link, "joints": [j.name for j in movable],
-                          "merged_helpers": list(plan.merged_helpers), "visual_geoms": nvis, "collision_geoms": ncol})
+        body_rows.append(
+            {
+                "name": plan.link,
+                "parent": plan.parent_link,
+                "joints": [j.name for j in movable],
+                "merged_helpers": list(plan.merged_helpers),
+                "visual_geoms": nvis,
+                "collision_geoms": ncol,
+            }
+        )
         for h in plan.merged_helpers:
             link_rows.append({"name": h, "body": None, "merged_into": plan.link})
         link_rows.append({"name": plan.link, "body": plan.link, "merged_into": None})
@@ -508,28 +637,53 @@ def build_mjcf(robot: Robot, source: Source, outdir: Path, opts: ConvertOptions)
     (outdir / "model.xml").write_text(ET.tostring(root, encoding="unicode") + "\n")
 
     for j in robot.joints:
-        joint_rows.append({
-            "name": j.name, "type": j.type, "parent": j.parent, "child": j.child,
-            "axis": [float(x) for x in (j.unit_axis if j.type != "fixed" else j.axis)],
-            "origin": {"xyz": list(j.origin.xyz), "rpy": list(j.origin.rpy)},
-            "range": None if j.range is None else [float(x) for x in j.range],
-            "rest": rest_value(j) if j.movable else None,
-        })
+        joint_rows.append(
+            {
+                "name": j.name,
+                "type": j.type,
+                "parent": j.parent,
+                "child": j.child,
+                "axis": [float(x) for x in (j.unit_axis if j.type != "fixed" else j.axis)],
+                "origin": {"xyz": list(j.origin.xyz), "rpy": list(j.origin.rpy)},
+                "range": None if j.range is None else [float(x) for x in j.range],
+                "rest": rest_value(j) if j.movable else None,
+            }
+        )
     parts = []
     for p in plans:
         movable = [j for j in p.chain if j.movable]
         if movable:
             sem = source.semantics.get(p.link)
-            parts.append({"link": p.link, "body": p.link, "parent": p.parent_link, "joints": [j.name for j in movable],
-                          "types": [j.type for j in movable], "semantic": sem,
-                          "range": [None if j.range is None else list(j.range) for j in movable]})
+            parts.append(
+                {
+                    "link": p.link,
+                    "body": p.link,
+                    "parent": p.parent_link,
+                    "joints": [j.name for j in movable],
+                    "types": [j.type for j in movable],
+                    "semantic": sem,
+                    "range": [None if j.range is None else list(j.range) for j in movable],
+                }
+            )
     return {
-        "name": robot.name, "source": str(source.urdf), "category": source.category,
-        "links": link_rows, "bodies": body_rows, "joints": joint_rows, "parts": parts,
-        "scale": scale, "offset": offset.tolist(),
-        "counts": {"links": len(robot.links), "joints": len(robot.joints), "movable": len(movable_joints),
-                   "bodies": len(plans), "meshes": len(assets.meshes), "materials": len(assets.materials),
-                   "textures": len(assets.textures)},
+        "name": robot.name,
+        "source": str(source.urdf),
+        "category": source.category,
+        "links": link_rows,
+        "bodies": body_rows,
+        "joints": joint_rows,
+        "parts": parts,
+        "scale": scale,
+        "offset": offset.tolist(),
+        "counts": {
+            "links": len(robot.links),
+            "joints": len(robot.joints),
+            "movable": len(movable_joints),
+            "bodies": len(plans),
+            "meshes": len(assets.meshes),
+            "materials": len(assets.materials),
+            "textures": len(assets.textures),
+        },
         "warnings": assets.warnings,
     }
 
@@ -543,7 +697,7 @@ def visual_vertices(model: mujoco.MjModel, data: mujoco.MjData, body: int | None
         if body is not None and model.geom_bodyid[g] != body:
             continue
         mid = model.geom_dataid[g]
-        v = model.mesh_vert[model.mesh_vertadr[mid]:model.mesh_vertadr[mid] + model.mesh_vertnum[mid]]
+        v = model.mesh_vert[model.mesh_vertadr[mid] : model.mesh_vertadr[mid] + model.mesh_vertnum[mid]]
         pts.append(v @ data.geom_xmat[g].reshape(3, 3).T + data.geom_xpos[g])
     return np.concatenate(pts)
 
@@ -565,8 +719,9 @@ def _finish_summary(summary: dict, model: mujoco.MjModel) -> dict:
     mujoco.mj_resetDataKeyframe(model, data, 0)
     mujoco.mj_forward(model, data)
     bounds = visual_bounds(model, data)
-    summary["bbox"] = None if bounds is None else {"min": bounds[0].round(6).tolist(),
-                                                   "max": bounds[1].round(6).tolist()}
+    summary["bbox"] = (
+        None if bounds is None else {"min": bounds[0].round(6).tolist(), "max": bounds[1].round(6).tolist()}
+    )
     summary["mass"] = {model.body(b).name: round(float(model.body_mass[b]), 6) for b in range(1, model.nbody)}
     return summary
 
@@ -579,7 +734,9 @@ def _finish_summary(summary: dict, model: mujoco.MjModel) -> dict:
 def convert(src: str | Path, outdir: str | Path, opts: ConvertOptions = ConvertOptions()) -> dict:
     """Convert ``src`` into ``outdir`` atomically; returns the summary dict. Raises InputError."""
     if opts.collision not in COLLISION_MODES:
-        raise InputError(None, "--collision", f"unknown mode '{opts.collision}'", f"use one of {COLLISION_MODES}")
+        raise InputError(
+            None, "--collision", f"unknown mode '{opts.collision}'", f"use one of {COLLISION_MODES}"
+        )
     source = resolve_source(src)
     robot = parse_urdf(source.urdf)
     with atomic_folder(outdir) as tmp:
@@ -588,8 +745,12 @@ def convert(src: str | Path, outdir: str | Path, opts: ConvertOptions = ConvertO
             model = mujoco.MjModel.from_xml_path(str(tmp / "model.xml"))
         except ValueError as e:
             msg = str(e).replace("\n", " ")
-            raise InputError(source.urdf, None, f"MuJoCo rejected the converted model: {msg}",
-                             "check the named mesh/element in the URDF") from None
+            raise InputError(
+                source.urdf,
+                None,
+                f"MuJoCo rejected the converted model: {msg}",
+                "check the named mesh/element in the URDF",
+            ) from None
         summary = _finish_summary(summary, model)
         (tmp / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     return summary
@@ -599,33 +760,78 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m converters.urdf2mjcf",
         description="Convert a URDF file or a PartNet-Mobility folder into a self-contained MuJoCo MJCF folder "
-                    "(OUTDIR/model.xml, meshes/, textures/, summary.json).")
+        "(OUTDIR/model.xml, meshes/, textures/, summary.json).",
+    )
     parser.add_argument("src", help="a .urdf file, or a PartNet-Mobility folder holding mobility.urdf")
     parser.add_argument("-o", "--out", required=True, help="output folder (replaced atomically if it exists)")
-    parser.add_argument("--json", action="store_true",
-                        help="print the summary (links, joints with ranges in rad/m, movable parts with semantic "
-                             "labels, category, bounding box) as JSON on stdout")
+    parser.add_argument(
+        "--json",
+        action="store_true",
+        help="print the summary (links, joints with ranges in rad/m, movable parts with semantic "
+        "labels, category, bounding box) as JSON on stdout",
+    )
     d = ConvertOptions()
-    parser.add_argument("--density", type=float, default=d.density,
-                        help=f"kg/m^3 for closed meshes without <inertial> (default {d.density})")
-    parser.add_argument("--shell-thickness", type=float, default=d.shell_thickness,
-                        help=f"metres; open or flat meshes count as shells this thick (default {d.shell_thickness})")
-    parser.add_argument("--min-mass", type=float, default=d.min_mass, help=f"kg floor per body (default {d.min_mass})")
-    parser.add_argument("--damping", type=float, default=d.damping,
-                        help=f"joint damping where the URDF has no <dynamics> (default {d.damping})")
-    parser.add_argument("--collision", choices=COLLISION_MODES, default=d.collision,
-                        help="collision geoms: 'mesh' = the URDF collision meshes (convex hulls in MuJoCo; thin "
-                             "boxes for flat ones), 'none', or 'decompose' = convex decomposition (needs coacd)")
-    parser.add_argument("--self-collision", action="store_true",
-                        help="keep part-vs-base and part-vs-part contacts (excluded by default)")
-    parser.add_argument("--normalize", type=float, default=None, metavar="SIZE",
-                        help="scale so the rest-pose bounding-box diagonal is SIZE and centre it at the origin")
-    parser.add_argument("-v", "--verbose", action="store_true", help="log warnings (skipped degenerate meshes)")
+    parser.add_argument(
+        "--density",
+        type=float,
+        default=d.density,
+        help=f"kg/m^3 for closed meshes without <inertial> (default {d.density})",
+    )
+    parser.add_argument(
+        "--shell-thickness",
+        type=float,
+        default=d.shell_thickness,
+        help=f"metres; open or flat meshes count as shells this thick (default {d.shell_thickness})",
+    )
+    parser.add_argument(
+        "--min-mass", type=float, default=d.min_mass, help=f"kg floor per body (default {d.min_mass})"
+    )
+    parser.add_argument(
+        "--damping",
+        type=float,
+        default=d.damping,
+        help=f"joint damping where the URDF has no <dynamics> (default {d.damping})",
+    )
+    parser.add_argument(
+        "--collision",
+        choices=COLLISION_MODES,
+        default=d.collision,
+        help="collision geoms: 'mesh' = the URDF collision meshes (convex hulls in MuJoCo; thin "
+        "boxes for flat ones), 'none', or 'decompose' = convex decomposition (needs coacd)",
+    )
+    parser.add_argument(
+        "--self-collision",
+        action="store_true",
+        help="keep part-vs-base and part-vs-part contacts (excluded by default)",
+    )
+    parser.add_argument(
+        "--normalize",
+        type=float,
+        default=None,
+        metavar="SIZE",
+        help="scale so the rest-pose bounding-box diagonal is SIZE and centre it at the origin",
+    )
+    parser.add_argument(
+        "--single-sided",
+        action="store_true",
+        help="do not add the reversed-winding copies of the visual meshes (geom group 1) that make "
+        "one-sided shells visible from both sides in renderers",
+    )
+    parser.add_argument(
+        "-v", "--verbose", action="store_true", help="log warnings (skipped degenerate meshes)"
+    )
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(message)s")
-    opts = ConvertOptions(density=args.density, shell_thickness=args.shell_thickness, min_mass=args.min_mass,
-                          damping=args.damping, collision=args.collision, self_collision=args.self_collision,
-                          normalize=args.normalize)
+    opts = ConvertOptions(
+        density=args.density,
+        shell_thickness=args.shell_thickness,
+        min_mass=args.min_mass,
+        damping=args.damping,
+        collision=args.collision,
+        self_collision=args.self_collision,
+        normalize=args.normalize,
+        double_sided=not args.single_sided,
+    )
     try:
         summary = convert(args.src, args.out, opts)
     except InputError as e:
@@ -637,8 +843,10 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(summary, indent=1))
     else:
         c = summary["counts"]
-        print(f"wrote {Path(args.out) / 'model.xml'}: {c['bodies']} bodies, {c['movable']} movable joints, "
-              f"{c['meshes']} meshes, {c['materials']} materials ({len(summary['warnings'])} warnings)")
+        print(
+            f"wrote {Path(args.out) / 'model.xml'}: {c['bodies']} bodies, {c['movable']} movable joints, "
+            f"{c['meshes']} meshes, {c['materials']} materials ({len(summary['warnings'])} warnings)"
+        )
     return 0
 
 

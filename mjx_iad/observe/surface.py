@@ -1,7 +1,8 @@
 """Pre-sampled surface points of a converted model, the source of every on-device point cloud.
 
-Points are sampled once per object on the host, area-weighted over the visual geoms (group 2),
-with the colour MuJoCo would draw (material rgba times the texture at the interpolated UV) and
+Points are sampled once per object on the host, area-weighted over the visual geoms (group 2; the
+converter's reversed-winding copies in group 1 exist for renderers only and are skipped, so every
+surface is sampled once), with the colour MuJoCo would draw (material rgba times the texture at the interpolated UV) and
 the face normal. Frames: positions and normals are returned in the WORLD frame at the pose held
 by ``data`` (the caller sets the rest keyframe), plus the MuJoCo body id of every point.
 """

@@ -1,0 +1,206 @@
+"""Observed motion (paper, section 3.4): Kabsch vs scipy, and flow + RANSAC on rendered RGB-D of the
+two-link cabinet against the true part motion from C MuJoCo and the cabinet's analytic kinematics."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from converters.urdf2mjcf import visual_bounds
+from mjx_iad.objects.storage import TWO_LINK
+from mjx_iad.observe import flow
+from mjx_iad.observe.camera import CameraConfig
+from mjx_iad.observe.depth import backproject
+from mjx_iad.observe.render import RgbdRenderer
+
+CAMERA = CameraConfig(height=240, width=320)
+VIEW = (200.0, 30.0)  # azimuth, altitude (degrees)
+OUTLIERS = 0.3
+# (part link, joint value before, after): a 5 cm drawer pull, a 0.15 rad door swing, a door opened from shut.
+MOVES = [("link_0", 0.10, 0.15), ("link_1", 0.30, 0.45), ("link_1", 0.0, 0.12)]
+
+
+def _random_transform(rng) -> np.ndarray:
+    t = np.eye(4)
+    t[:3, :3] = Rotation.random(random_state=rng.integers(1 << 31)).as_matrix()
+    t[:3, 3] = rng.normal(size=3)
+    return t
+
+
+def _apply(t: np.ndarray, p: np.ndarray) -> np.ndarray:
+    return p @ t[:3, :3].T + t[:3, 3]
+
+
+def test_kabsch_recovers_a_known_transform_exactly():
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        t = _random_transform(rng)
+        src = rng.normal(size=(50, 3))
+        np.testing.assert_allclose(flow.kabsch(src, _apply(t, src)), t, atol=1e-10)
+    # Batched problems, and the jax.numpy path, agree with one at a time.
+    ts = np.stack([_random_transform(rng) for _ in range(4)])
+    src = rng.normal(size=(4, 30, 3))
+    dst = np.einsum("bij,bkj->bki", ts[:, :3, :3], src) + ts[:, None, :3, 3]
+    np.testing.assert_allclose(flow.kabsch(src, dst), ts, atol=1e-10)
+    out = flow.kabsch(jnp.asarray(src, jnp.float32), jnp.asarray(dst, jnp.float32), xp=jnp)
+    np.testing.assert_allclose(np.asarray(out), ts, atol=1e-4)
+
+
+def test_weighted_kabsch_matches_scipy_align_vectors():
+    """With noise and weights, the rotation is scipy's weighted optimum about the weighted centroids."""
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        t = _random_transform(rng)
+        src = rng.normal(size=(40, 3))
+        dst = _apply(t, src) + 0.05 * rng.normal(size=src.shape)
+        w = rng.uniform(0.1, 2.0, size=40)
+        ours = flow.kabsch(src, dst, w)
+        mu_s, mu_d = np.average(src, axis=0, weights=w), np.average(dst, axis=0, weights=w)
+        ref, _ = Rotation.align_vectors(dst - mu_d, src - mu_s, weights=w)
+        np.testing.assert_allclose(ours[:3, :3], ref.as_matrix(), atol=1e-8)
+        np.testing.assert_allclose(ours[:3, 3], mu_d - ref.as_matrix() @ mu_s, atol=1e-8)
+    # A mirrored target: the best orthogonal map is a reflection, Kabsch still returns a rotation.
+    src = rng.normal(size=(30, 3))
+    rot = flow.kabsch(src, src * np.array([-1.0, 1.0, 1.0]))[:3, :3]
+    assert np.linalg.det(rot) == pytest.approx(1.0)
+
+
+def test_ransac_ignores_gross_outliers():
+    rng = np.random.default_rng(2)
+    t = _random_transform(rng)
+    src = rng.uniform(-0.5, 0.5, size=(1000, 3))
+    dst = _apply(t, src) + 0.001 * rng.normal(size=src.shape)
+    bad = rng.random(1000) < 0.45
+    dst[bad] += rng.uniform(-0.5, 0.5, size=(bad.sum(), 3))
+    est, inliers = flow.ransac_kabsch(src, dst, 0.005, rng=rng)
+    assert (inliers == ~bad).mean() > 0.99
+    np.testing.assert_allclose(est, t, atol=2e-3)
+    assert np.abs(flow.kabsch(src, dst) - t).max() > 0.05  # plain Kabsch is thrown off
+
+
+@pytest.fixture(scope="module")
+def scenes(two_link_model):
+    """Frames before/after each move of MOVES and the true motion, rendered from one fixed camera."""
+    m = mujoco.MjModel.from_xml_path(str(two_link_model))
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, 0)
+    mujoco.mj_forward(m, d)
+    lo, hi = visual_bounds(m, d)
+    center = (lo + hi) / 2
+    out = []
+    with RgbdRenderer(m, CAMERA) as renderer:
+        for link, q0, q1 in MOVES:
+            body = m.body(link).id
+            adr = m.jnt_qposadr[m.body_jntadr[body]]
+            qpos0, qpos1 = m.key_qpos[0].copy(), m.key_qpos[0].copy()
+            qpos0[adr], qpos1[adr] = q0, q1
+            frames = []
+            for q in (qpos0, qpos1):
+                d.qpos[:] = q
+                mujoco.mj_forward(m, d)
+                frames.append(renderer.render(d, center, *VIEW))
+            true = flow.true_motion(m, qpos0, qpos1, body, frames[0])
+            out.append({"link": link, "dq": q1 - q0, "frames": frames, "true": true, "model": m})
+    return out
+
+
+def _errors(est: np.ndarray, true: flow.ObservedMotion, frame0) -> tuple[float, float]:
+    """Rotation error (degrees) and the largest error (metres) over the part's visible points."""
+    rot = np.degrees(Rotation.from_matrix(est[:3, :3].T @ true.transform[:3, :3]).magnitude())
+    points = backproject(frame0.depth, CAMERA)[true.inliers]  # (K, 3) the part's pixels before the action
+    return float(rot), float(
+        np.linalg.norm(_apply(est, points) - _apply(true.transform, points), axis=-1).max()
+    )
+
+
+def _corrupt(flow_field: np.ndarray, frame, moving: np.ndarray, rng) -> tuple[np.ndarray, np.ndarray]:
+    """Replace the flow of random object pixels by random vectors (2-20 px), as many as make OUTLIERS of
+    the moving pixels plus them; returns the corrupted field and the corrupted mask."""
+    obj = np.flatnonzero((frame.body >= 0).reshape(-1))
+    n = int(round(OUTLIERS / (1 - OUTLIERS) * (moving & (frame.body >= 0)).sum()))
+    pick = rng.choice(obj, n, replace=False)
+    out = flow_field.reshape(-1, 2).copy()
+    angle, length = rng.uniform(0, 2 * np.pi, n), rng.uniform(2, 20, n)
+    out[pick] = np.stack([np.cos(angle), np.sin(angle)], -1) * length[:, None]
+    mask = np.zeros(len(out), bool)
+    mask[pick] = True
+    return out.reshape(flow_field.shape), mask.reshape(frame.body.shape)
+
+
+def test_true_motion_is_the_analytic_cabinet_motion(scenes):
+    """Drawer: a translation of dq along world -x; door: a rotation of dq about the vertical hinge line."""
+    hinge = np.array([-TWO_LINK["depth"] / 2 - TWO_LINK["wall"], -TWO_LINK["width"] / 2, 0.0])
+    for s in scenes:
+        frame0 = s["frames"][0]
+        cam = np.eye(4)
+        cam[:3, :3], cam[:3, 3] = frame0.r_wc, frame0.eye
+        world = cam @ s["true"].transform @ np.linalg.inv(cam)
+        expected = np.eye(4)
+        if s["link"] == "link_0":
+            expected[:3, 3] = [-s["dq"], 0, 0]
+        else:
+            expected[:3, :3] = Rotation.from_rotvec([0, 0, s["dq"]]).as_matrix()
+            expected[:3, 3] = hinge - expected[:3, :3] @ hinge
+        np.testing.assert_allclose(world, expected, atol=1e-9)
+        assert s["true"].moved and s["true"].inliers.sum() > 300
+
+
+@pytest.mark.parametrize("case", range(len(MOVES)))
+def test_flow_ransac_recovers_the_motion_with_outlier_flow(scenes, case):
+    """30% of the flow replaced by random vectors: within 2 degrees / 1 cm, with and without the
+    forward-backward check (RANSAC alone must then reject them), and from the part mask."""
+    s = scenes[case]
+    f0, f1 = s["frames"]
+    rng = np.random.default_rng(case)
+    fwd = flow.optical_flow(f0.rgb, f1.rgb)
+    bwd = flow.optical_flow(f1.rgb, f0.rgb)
+    clean = flow.observed_motion(f0, f1, CAMERA)
+    rot, err = _errors(clean.transform, s["true"], f0)
+    assert clean.moved and rot < 2 and err < 0.01, (s["link"], rot, err)
+    moving = np.linalg.norm(fwd, axis=-1) > flow.FlowConfig().min_flow
+    bad_fwd, _ = _corrupt(fwd, f0, moving, rng)
+    bad_bwd, _ = _corrupt(bwd, f1, np.linalg.norm(bwd, axis=-1) > flow.FlowConfig().min_flow, rng)
+    no_check = flow.FlowConfig(fb_tolerance=np.inf)
+    c = flow.correspondences(f0, f1, bad_fwd, bad_bwd, CAMERA, None, no_check)
+    true_dst = _apply(s["true"].transform, c["src"])
+    outlier_share = np.mean(np.linalg.norm(c["dst"] - true_dst, axis=-1) > 0.05)
+    assert outlier_share > 0.25, outlier_share  # the injected vectors do reach the fit
+    for cfg, mask in ((no_check, None), (flow.FlowConfig(), None), (flow.FlowConfig(), s["true"].inliers)):
+        est = flow.observed_motion_from_flow(f0, f1, bad_fwd, bad_bwd, CAMERA, mask, cfg)
+        rot, err = _errors(est.transform, s["true"], f0)
+        assert est.moved and rot < 2 and err < 0.01, (s["link"], cfg.fb_tolerance, mask is not None, rot, err)
+        # The inliers lie on the moving part.
+        assert (est.inliers & s["true"].inliers).sum() > 0.9 * est.inliers.sum()
+
+
+def test_forward_backward_check_rejects_corrupted_flow(scenes):
+    s = scenes[0]
+    f0, f1 = s["frames"]
+    rng = np.random.default_rng(5)
+    fwd = flow.optical_flow(f0.rgb, f1.rgb)
+    bwd = flow.optical_flow(f1.rgb, f0.rgb)
+    part = s["true"].inliers
+    bad_fwd, corrupted = _corrupt(fwd, f0, part, rng)
+    ok, _ = flow.consistent(bad_fwd, bwd)
+    assert ok[corrupted].mean() < 0.05, ok[corrupted].mean()
+    assert ok[part & ~corrupted].mean() > 0.8, ok[part & ~corrupted].mean()
+
+
+def test_a_part_that_does_not_move_gives_the_identity(scenes):
+    f0 = scenes[0]["frames"][0]
+    still = flow.observed_motion(f0, f0, CAMERA)
+    assert not still.moved and still.num_candidates == 0 and not still.inliers.any()
+    np.testing.assert_array_equal(still.transform, np.eye(4))
+    # With a mask the region is fitted even when static: the door does not move while the drawer does.
+    s = scenes[0]
+    door = s["model"].body("link_1").id
+    est = flow.observed_motion(*s["frames"], CAMERA, mask=s["frames"][0].body == door)
+    rot, err = _errors(
+        est.transform,
+        flow.true_motion(s["model"], s["model"].key_qpos[0], s["model"].key_qpos[0], door, s["frames"][0]),
+        s["frames"][0],
+    )
+    assert est.moved and rot < 0.5 and err < 0.005, (rot, err)
