@@ -2,8 +2,9 @@
 
 Today: the random-interaction policy (the paper's baseline B action sampler: a random movable part,
 a visible point of it, a direction uniform on the sphere) executed by the C MuJoCo reference, with
-the paper's action success rate (ASR: the contact point moves more than 0.01 m or the joint more
-than half its range). The interactive anomaly-detection loop builds on this module.
+the paper's action success rate (ASR: the contact point moves more than 0.01 m or the part's primary
+joint more than half its range; one definition with the MJX labels, :mod:`mjx_iad.sim.outcome`).
+The interactive anomaly-detection loop builds on this module.
 """
 
 from __future__ import annotations
@@ -34,8 +35,13 @@ def random_policy(folders: list[str], cfg: RandomPolicyConfig = RandomPolicyConf
 
     lib, meta = build_library(folders, LibraryConfig(num_points=cfg.points, seed=cfg.seed))
     lib = to_device(lib)
-    engine = Engine(EngineConfig(camera=CameraConfig(height=64, width=64), cloud=PointCloudConfig(num_points=256),
-                                 static_fraction=0.0))
+    engine = Engine(
+        EngineConfig(
+            camera=CameraConfig(height=64, width=64),
+            cloud=PointCloudConfig(num_points=256),
+            static_fraction=0.0,
+        )
+    )
 
     def sample(key, obj):
         sub = jax.tree_util.tree_map(lambda x: x[obj][None], lib)
@@ -49,7 +55,8 @@ def random_policy(folders: list[str], cfg: RandomPolicyConfig = RandomPolicyConf
     keys = jax.random.split(jax.random.PRNGKey(cfg.seed), n_obj * cfg.actions)
     objs = np.repeat(np.arange(n_obj), cfg.actions)
     part, q0, p, n, u, valid = jax.device_get(jax.jit(jax.vmap(sample))(keys, objs))
-    active = np.asarray(lib.slot_active)
+    active = np.asarray(lib.parts.active)
+    primary = np.asarray(lib.parts.primary)
     per_object = {}
     for o, folder in enumerate(folders):
         sim = CpuSim(Path(folder) / "model.xml", engine.cfg.suction)
@@ -59,25 +66,29 @@ def random_policy(folders: list[str], cfg: RandomPolicyConfig = RandomPolicyConf
             k = part[i]
             body = m.body(meta.part_links[o][k]).id
             joints = range(m.body_jntadr[body], m.body_jntadr[body] + m.body_jntnum[body])
+            slots = list(np.flatnonzero(active[o, k]))
             qpos = sim.rest_qpos.copy()
-            for j, s in zip(joints, np.flatnonzero(active[o, k]), strict=True):
+            for j, s in zip(joints, slots, strict=True):
                 qpos[m.jnt_qposadr[j]] = q0[i, s]
             out = sim.act(qpos, body, p[i].astype(float), n[i].astype(float), u[i].astype(float))
-            x0, r0 = sim.body_pose(qpos, body)
-            x1, r1 = sim.body_pose(out.qpos, body)
-            local = r0.T @ (p[i] - x0)
-            disp = np.linalg.norm(x1 + r1 @ local - p[i])
-            spans = [(m.jnt_range[j, 1] - m.jnt_range[j, 0]) if m.jnt_limited[j] else 2 * np.pi for j in joints]
-            dq = max(abs(out.qpos[m.jnt_qposadr[j]] - qpos[m.jnt_qposadr[j]]) / s for j, s in zip(joints, spans,
-                                                                                                  strict=True))
-            moved += bool(disp > engine.cfg.success_displacement or dq > engine.cfg.success_range_fraction)
+            primary_joint = joints[slots.index(primary[o, k])]
+            _, success, _ = action_outcome(
+                sim, body, primary_joint, qpos, out.qpos, p[i].astype(float), engine.cfg.outcome
+            )
+            moved += bool(success)
             detached += out.detached
             ok += 1
         name = meta.names[o]
-        per_object[name] = {"category": meta.categories[int(lib.category[o])], "actions": ok,
-                            "asr": moved / max(ok, 1), "detached": detached / max(ok, 1)}
-        log(f"{name:40s} {per_object[name]['category']:18s} actions {ok:4d}  ASR {per_object[name]['asr']:.3f}  "
-            f"detached {per_object[name]['detached']:.3f}")
+        per_object[name] = {
+            "category": meta.categories[int(lib.category[o])],
+            "actions": ok,
+            "asr": moved / max(ok, 1),
+            "detached": detached / max(ok, 1),
+        }
+        log(
+            f"{name:40s} {per_object[name]['category']:18s} actions {ok:4d}  ASR {per_object[name]['asr']:.3f}  "
+            f"detached {per_object[name]['detached']:.3f}"
+        )
     per_category = {}
     for row in per_object.values():
         c = per_category.setdefault(row["category"], {"actions": 0, "moved": 0.0})
@@ -87,8 +98,37 @@ def random_policy(folders: list[str], cfg: RandomPolicyConfig = RandomPolicyConf
         c["asr"] = c.pop("moved") / max(c["actions"], 1)
     total = sum(r["actions"] for r in per_object.values())
     asr = sum(r["asr"] * r["actions"] for r in per_object.values()) / max(total, 1)
-    return {"policy": "random", "config": cfg.__dict__, "asr": asr, "actions": total, "per_category": per_category,
-            "per_object": per_object}
+    return {
+        "policy": "random",
+        "config": cfg.__dict__,
+        "asr": asr,
+        "actions": total,
+        "per_category": per_category,
+        "per_object": per_object,
+    }
+
+
+def action_outcome(
+    sim, body: int, primary_joint: int, qpos0: np.ndarray, qpos1: np.ndarray, p: np.ndarray, cfg=None
+) -> tuple[float, bool, bool]:
+    """(displacement m, success, end_state) of a C MuJoCo action on ``body`` from ``qpos0`` to ``qpos1``.
+
+    The definition of the MJX labels (:mod:`mjx_iad.sim.outcome`): ``p`` the contact point (world) at
+    the start, ``primary_joint`` the C joint of the part's primary template slot; ``cfg`` an
+    :class:`~mjx_iad.sim.outcome.OutcomeConfig` (default thresholds if None).
+    """
+    from mjx_iad.sim import outcome
+
+    cfg = cfg or outcome.OutcomeConfig()
+    m = sim.model
+    x0, r0 = sim.body_pose(qpos0, body)
+    x1, r1 = sim.body_pose(qpos1, body)
+    adr = m.jnt_qposadr[primary_joint]
+    lo, hi = m.jnt_range[primary_joint]
+    disp, success, end = outcome.outcome(
+        p, x0, r0, x1, r1, qpos0[adr], qpos1[adr], lo, hi, bool(m.jnt_limited[primary_joint]), cfg, xp=np
+    )
+    return float(disp), bool(success), bool(end)
 
 
 def plot_asr(report: dict, path: Path) -> None:

@@ -2,7 +2,7 @@
 
 Built once on the host from converted MJCF folders (``converters.urdf2mjcf`` output) with C MuJoCo
 as the single source of truth for frames, joints and inertias, so the MJX template and the C
-reference simulate the same parts. Shapes: O objects, K part slots per object, S template slots,
+reference simulate the same parts. Shapes: O objects, M part slots per object, S template slots,
 Bn bodies per object, P surface points per object. All poses are world frame at the REST pose
 (keyframe ``rest``: every joint at 0 clipped into its range), metres and radians.
 
@@ -26,7 +26,14 @@ from flax import struct
 from converters.errors import InputError
 from converters.kinematics import quat_from_matrix
 from mjx_iad.observe.surface import sample_surface
-from mjx_iad.sim.template import JOINT_KIND, UNLIMITED, TemplateConfig, UnsupportedChain, map_chain
+from mjx_iad.sim.template import (
+    JOINT_KIND,
+    UNLIMITED,
+    PartParams,
+    TemplateConfig,
+    UnsupportedChain,
+    map_chain,
+)
 
 log = logging.getLogger(__name__)
 
@@ -34,14 +41,18 @@ log = logging.getLogger(__name__)
 @dataclass(frozen=True)
 class LibraryConfig:
     num_points: int = 16384  # surface samples per object
-    max_parts: int | None = None  # K; None: the largest part count in the library
+    max_parts: int | None = None  # M; None: the largest part count in the library
     max_bodies: int | None = None  # Bn; None: the largest body count
     seed: int = 0
 
 
 @struct.dataclass
 class ObjectLibrary:
-    """Padded per-object arrays (device or host). Leading axis O everywhere."""
+    """Padded per-object arrays (device or host). Leading axis O everywhere.
+
+    ``parts`` is the template's :class:`~mjx_iad.sim.template.PartParams` with leading axes (O, M):
+    ``lib.parts[obj, part]`` selects one part's template fields with one gather per leaf.
+    """
 
     # surface pool, rest pose
     points: jax.Array  # (O, P, 3) world
@@ -51,33 +62,28 @@ class ObjectLibrary:
     center: jax.Array  # (O, 3) bounding-box centre at rest
     # parts
     num_parts: jax.Array  # (O,) int32
-    part_valid: jax.Array  # (O, K) bool
-    part_subtree: jax.Array  # (O, K, Bn) bool: bodies moving with the part
+    part_valid: jax.Array  # (O, M) bool
+    part_subtree: jax.Array  # (O, M, Bn) bool: bodies moving with the part
     static_body: jax.Array  # (O, Bn) bool: bodies moving with no part (the base and its fixed children)
-    frame0_pos: jax.Array  # (O, K, 3) part body frame at zero joint values (parent at rest)
-    frame0_quat: jax.Array  # (O, K, 4)
-    mass: jax.Array  # (O, K) composite mass of the subtree, kg
-    ipos: jax.Array  # (O, K, 3) composite COM in the part body frame
-    iquat: jax.Array  # (O, K, 4) principal axes in the part body frame
-    inertia: jax.Array  # (O, K, 3) principal moments, kg m^2
-    invweight: jax.Array  # (O, K, 2) MuJoCo body_invweight0 of the part body (constraint scaling)
-    # template slots (S per part, in TemplateConfig order)
-    slot_active: jax.Array  # (O, K, S) bool
-    slot_pos: jax.Array  # (O, K, S, 3) joint anchor in the part body frame
-    slot_axis: jax.Array  # (O, K, S, 3) unit axis in the part body frame
-    slot_range: jax.Array  # (O, K, S, 2)
-    slot_limited: jax.Array  # (O, K, S) bool (False: continuous)
-    slot_rest: jax.Array  # (O, K, S) rest joint value
-    slot_damping: jax.Array  # (O, K, S)
-    slot_frictionloss: jax.Array  # (O, K, S)
-    slot_armature: jax.Array  # (O, K, S)
-    slot_invweight: jax.Array  # (O, K, S) MuJoCo dof_invweight0 (limit constraint scaling)
-    primary_slot: jax.Array  # (O, K) int32: the slot whose range defines end states and success
+    parts: PartParams  # (O, M, ...) the template fields of every part (padding: inactive slots)
     category: jax.Array  # (O,) int32 index into LibraryMeta.categories
 
     @property
     def num_objects(self) -> int:
         return self.points.shape[0]
+
+    # Read-only views under the names of the flat layout (bench/physics_fidelity.py, evaluation.py).
+    @property
+    def slot_active(self) -> jax.Array:  # (O, M, S)
+        return self.parts.active
+
+    @property
+    def slot_range(self) -> jax.Array:  # (O, M, S, 2)
+        return self.parts.range
+
+    @property
+    def slot_limited(self) -> jax.Array:  # (O, M, S)
+        return self.parts.limited
 
 
 @dataclass
@@ -141,8 +147,12 @@ def _parts(m: mujoco.MjModel, d: mujoco.MjData, tcfg: TemplateConfig, where: str
         try:
             slot_of = map_chain(kinds, tcfg.slots)
         except UnsupportedChain as e:
-            raise InputError(where, f"body '{m.body(b).name}'", str(e),
-                             "pass a TemplateConfig whose slots contain this chain") from None
+            raise InputError(
+                where,
+                f"body '{m.body(b).name}'",
+                str(e),
+                "pass a TemplateConfig whose slots contain this chain",
+            ) from None
         parent = m.body_parentid[b]
         # The template body sits where this body is at zero joint values, with its parent at rest.
         pr = d.xmat[parent].reshape(3, 3)
@@ -156,14 +166,24 @@ def _parts(m: mujoco.MjModel, d: mujoco.MjData, tcfg: TemplateConfig, where: str
             limited = bool(m.jnt_limited[j])
             rng = m.jnt_range[j].copy() if limited else np.array([-UNLIMITED, UNLIMITED])
             dof = m.jnt_dofadr[j]
-            slots[s] = {"pos": m.jnt_pos[j].copy(), "axis": m.jnt_axis[j] / np.linalg.norm(m.jnt_axis[j]),
-                        "range": rng, "limited": limited, "rest": float(d.qpos[m.jnt_qposadr[j]]),
-                        "damping": float(m.dof_damping[dof]), "frictionloss": float(m.dof_frictionloss[dof]),
-                        "armature": float(m.dof_armature[dof]), "invweight": float(m.dof_invweight0[dof])}
+            slots[s] = {
+                "pos": m.jnt_pos[j].copy(),
+                "axis": m.jnt_axis[j] / np.linalg.norm(m.jnt_axis[j]),
+                "range": rng,
+                "limited": limited,
+                "rest": float(d.qpos[m.jnt_qposadr[j]]),
+                "damping": float(m.dof_damping[dof]),
+                "frictionloss": float(m.dof_frictionloss[dof]),
+                "armature": float(m.dof_armature[dof]),
+                "invweight": float(m.dof_invweight0[dof]),
+            }
             spans[s] = (rng[1] - rng[0]) if limited else 2 * np.pi
         primary = max(spans, key=spans.get)
-        parts.append(_Part(b, sub, (pos0, quat0), mass, ipos, iquat, inertia, m.body_invweight0[b].copy(), slots,
-                           primary))
+        parts.append(
+            _Part(
+                b, sub, (pos0, quat0), mass, ipos, iquat, inertia, m.body_invweight0[b].copy(), slots, primary
+            )
+        )
     return parts
 
 
@@ -172,7 +192,9 @@ def load_object(folder: str | Path, cfg: LibraryConfig, tcfg: TemplateConfig) ->
     folder = Path(folder)
     xml = folder / "model.xml"
     if not xml.is_file():
-        raise InputError(folder, None, "no model.xml", "convert it first: python -m converters.urdf2mjcf SRC -o DIR")
+        raise InputError(
+            folder, None, "no model.xml", "convert it first: python -m converters.urdf2mjcf SRC -o DIR"
+        )
     m = mujoco.MjModel.from_xml_path(str(xml))
     d = mujoco.MjData(m)
     key = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_KEY, "rest")
@@ -187,17 +209,25 @@ def load_object(folder: str | Path, cfg: LibraryConfig, tcfg: TemplateConfig) ->
     lo, hi = surf.points.min(axis=0), surf.points.max(axis=0)
     moving = set(b for p in parts for b in p.subtree)
     return {
-        "name": folder.name, "path": str(folder), "category": summary.get("category") or "unknown",
-        "points": surf.points, "normals": surf.normals, "rgb": surf.rgb, "point_body": surf.body - 1,
-        "center": (lo + hi) / 2, "parts": parts, "nbody": m.nbody - 1,
+        "name": folder.name,
+        "path": str(folder),
+        "category": summary.get("category") or "unknown",
+        "points": surf.points,
+        "normals": surf.normals,
+        "rgb": surf.rgb,
+        "point_body": surf.body - 1,
+        "center": (lo + hi) / 2,
+        "parts": parts,
+        "nbody": m.nbody - 1,
         "static": [b not in moving for b in range(1, m.nbody)],
         "part_links": [m.body(p.body).name for p in parts],
         "body_names": [m.body(b).name for b in range(1, m.nbody)],
     }
 
 
-def build_library(folders: list[str | Path], cfg: LibraryConfig = LibraryConfig(),
-                  tcfg: TemplateConfig = TemplateConfig()) -> tuple[ObjectLibrary, LibraryMeta]:
+def build_library(
+    folders: list[str | Path], cfg: LibraryConfig = LibraryConfig(), tcfg: TemplateConfig = TemplateConfig()
+) -> tuple[ObjectLibrary, LibraryMeta]:
     """Pack converted object folders into an :class:`ObjectLibrary` (numpy arrays; ``jax.device_put`` it)."""
     objs = [load_object(f, cfg, tcfg) for f in folders]
     if not objs:
@@ -207,50 +237,84 @@ def build_library(folders: list[str | Path], cfg: LibraryConfig = LibraryConfig(
     s = len(tcfg.slots)
     for o in objs:
         if len(o["parts"]) > k or o["nbody"] > bn:
-            raise InputError(o["path"], None, f"{len(o['parts'])} parts / {o['nbody']} bodies exceed the "
-                             f"library limits {k} / {bn}", "raise LibraryConfig.max_parts / max_bodies")
+            raise InputError(
+                o["path"],
+                None,
+                f"{len(o['parts'])} parts / {o['nbody']} bodies exceed the library limits {k} / {bn}",
+                "raise LibraryConfig.max_parts / max_bodies",
+            )
     n = len(objs)
     cats = sorted({o["category"] for o in objs})
     z = np.zeros
     a = {
-        "points": np.stack([o["points"] for o in objs]), "normals": np.stack([o["normals"] for o in objs]),
-        "rgb": np.stack([o["rgb"] for o in objs]), "point_body": np.stack([o["point_body"] for o in objs]),
+        "points": np.stack([o["points"] for o in objs]),
+        "normals": np.stack([o["normals"] for o in objs]),
+        "rgb": np.stack([o["rgb"] for o in objs]),
+        "point_body": np.stack([o["point_body"] for o in objs]),
         "center": np.stack([o["center"] for o in objs]).astype(np.float32),
         "num_parts": np.array([len(o["parts"]) for o in objs], np.int32),
-        "part_valid": z((n, k), bool), "part_subtree": z((n, k, bn), bool), "static_body": z((n, bn), bool),
-        "frame0_pos": z((n, k, 3), np.float32), "frame0_quat": np.tile(np.float32([1, 0, 0, 0]), (n, k, 1)),
-        "mass": np.ones((n, k), np.float32), "ipos": z((n, k, 3), np.float32),
-        "iquat": np.tile(np.float32([1, 0, 0, 0]), (n, k, 1)), "inertia": np.ones((n, k, 3), np.float32),
-        "invweight": np.ones((n, k, 2), np.float32),
-        "slot_active": z((n, k, s), bool), "slot_pos": z((n, k, s, 3), np.float32),
-        "slot_axis": np.tile(np.float32([0, 0, 1]), (n, k, s, 1)), "slot_range": z((n, k, s, 2), np.float32),
-        "slot_limited": np.ones((n, k, s), bool), "slot_rest": z((n, k, s), np.float32),
-        "slot_damping": z((n, k, s), np.float32), "slot_frictionloss": z((n, k, s), np.float32),
-        "slot_armature": z((n, k, s), np.float32), "slot_invweight": np.ones((n, k, s), np.float32),
-        "primary_slot": z((n, k), np.int32),
+        "part_valid": z((n, k), bool),
+        "part_subtree": z((n, k, bn), bool),
+        "static_body": z((n, bn), bool),
         "category": np.array([cats.index(o["category"]) for o in objs], np.int32),
     }
+    # Padding parts and slots get harmless values: unit mass and inertia, identity frames, inactive slots.
+    t = {
+        "frame_pos": z((n, k, 3), np.float32),
+        "frame_quat": np.tile(np.float32([1, 0, 0, 0]), (n, k, 1)),
+        "mass": np.ones((n, k), np.float32),
+        "ipos": z((n, k, 3), np.float32),
+        "iquat": np.tile(np.float32([1, 0, 0, 0]), (n, k, 1)),
+        "inertia": np.ones((n, k, 3), np.float32),
+        "invweight": np.ones((n, k, 2), np.float32),
+        "active": z((n, k, s), bool),
+        "pos": z((n, k, s, 3), np.float32),
+        "axis": np.tile(np.float32([0, 0, 1]), (n, k, s, 1)),
+        "range": z((n, k, s, 2), np.float32),
+        "limited": np.ones((n, k, s), bool),
+        "rest": z((n, k, s), np.float32),
+        "damping": z((n, k, s), np.float32),
+        "frictionloss": z((n, k, s), np.float32),
+        "armature": z((n, k, s), np.float32),
+        "slot_invweight": np.ones((n, k, s), np.float32),
+        "primary": z((n, k), np.int32),
+    }
     for i, o in enumerate(objs):
-        a["static_body"][i, :o["nbody"]] = o["static"]
+        a["static_body"][i, : o["nbody"]] = o["static"]
         for j, p in enumerate(o["parts"]):
             a["part_valid"][i, j] = True
             a["part_subtree"][i, j, [b - 1 for b in p.subtree]] = True
-            a["frame0_pos"][i, j], a["frame0_quat"][i, j] = p.frame0
-            a["mass"][i, j], a["ipos"][i, j], a["iquat"][i, j], a["inertia"][i, j] = p.mass, p.ipos, p.iquat, p.inertia
-            a["invweight"][i, j] = p.invweight
-            a["primary_slot"][i, j] = p.primary
+            t["frame_pos"][i, j], t["frame_quat"][i, j] = p.frame0
+            t["mass"][i, j], t["ipos"][i, j], t["iquat"][i, j], t["inertia"][i, j] = (
+                p.mass,
+                p.ipos,
+                p.iquat,
+                p.inertia,
+            )
+            t["invweight"][i, j] = p.invweight
+            t["primary"][i, j] = p.primary
             for sl, f in p.slots.items():
-                a["slot_active"][i, j, sl] = True
-                a["slot_pos"][i, j, sl], a["slot_axis"][i, j, sl] = f["pos"], f["axis"]
-                a["slot_range"][i, j, sl], a["slot_limited"][i, j, sl] = f["range"], f["limited"]
-                a["slot_rest"][i, j, sl] = f["rest"]
-                a["slot_damping"][i, j, sl] = f["damping"]
-                a["slot_frictionloss"][i, j, sl] = f["frictionloss"]
-                a["slot_armature"][i, j, sl] = f["armature"]
-                a["slot_invweight"][i, j, sl] = f["invweight"]
-    meta = LibraryMeta([o["name"] for o in objs], [o["path"] for o in objs], cats,
-                       [o["part_links"] for o in objs], [o["body_names"] for o in objs])
-    return ObjectLibrary(**a), meta
+                t["active"][i, j, sl] = True
+                for name in (
+                    "pos",
+                    "axis",
+                    "range",
+                    "limited",
+                    "rest",
+                    "damping",
+                    "frictionloss",
+                    "armature",
+                ):
+                    t[name][i, j, sl] = f[name]
+                t["slot_invweight"][i, j, sl] = f["invweight"]
+    meta = LibraryMeta(
+        [o["name"] for o in objs],
+        [o["path"] for o in objs],
+        cats,
+        [o["part_links"] for o in objs],
+        [o["body_names"] for o in objs],
+    )
+    return ObjectLibrary(**a, parts=PartParams(**t)), meta
 
 
 def to_device(lib: ObjectLibrary) -> ObjectLibrary:
