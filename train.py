@@ -1,13 +1,19 @@
-"""Interaction data + motion-prior training entry point.
+"""Train the motion prior on interaction data generated on the fly by the MJX engine.
 
-    python train.py [--objects 22] [--batch 256] [--batches 4] [--out runs/datagen]
+    python train.py                          # CPU: the small preset, a few minutes on 2 cores
+    python train.py --preset gpu --out runs/gpu --steps 20000
+    python train.py --out runs/gpu --resume  # continue that run (same data stream, same losses)
 
-Today this runs the first stage on the embedded default: it generates the procedural training
-objects (the paper's 11 training categories), converts them to MJCF, and streams batches of
-action-motion pairs (point clouds with RGB + normals, actions, rigid motions, masks, end states)
-from the batched MJX engine on the default JAX device (GPU if present, else CPU). It saves the
-statistics, one batch and a figure under --out. The motion prior that consumes these batches is
-not part of this release yet, so no model is trained.
+With no GPU the default preset is ``cpu`` (a small model on 11 procedural objects of the paper's
+training categories; it visibly learns), with a GPU it is ``gpu`` (the full model, 4,096 points,
+64 states x 16 actions per step). No dataset is written: each step's batch comes straight from the
+engine. Every step uses all visible devices (data parallel). Outputs in --out: metrics.csv,
+validation.csv (normal objects of the 10 TEST categories, never trained on), TensorBoard files in
+tb/, orbax checkpoints in checkpoints/, config.json, curves.png, predictions.png, summary.json and
+the inference bundle motion_prior/ (what evaluate.py --checkpoint loads).
+
+Multi-host: run the same command on every host after setting JAX's coordinator variables (see
+``--distributed``); each process then drives its local devices and the gradients are all-reduced.
 """
 
 from __future__ import annotations
@@ -15,26 +21,99 @@ from __future__ import annotations
 import argparse
 import sys
 
-from mjx_iad.datagen import DatagenConfig, run
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--preset", choices=["cpu", "gpu"], default=None,
+                    help="cpu: small model, 512 points, 8 states x 8 actions, 300 steps; gpu: full model, 4096 "
+                    "points, 64 x 16, 20000 steps (default: gpu if JAX sees a GPU, else cpu)")
+    ap.add_argument("--out", default=None, help="run folder (default runs/train-PRESET)")
+    ap.add_argument("--resume", action="store_true",
+                    help="continue the run in --out from its last checkpoint up to --steps (its config.json wins "
+                    "over the other flags except --steps)")
+    ap.add_argument("--steps", type=int, default=None, help="total optimiser steps of the run")
+    ap.add_argument("--checkpoint-every", type=int, default=None, help="steps between orbax checkpoints")
+    ap.add_argument("--log-every", type=int, default=None, help="steps between metrics.csv rows (cpu preset: 1)")
+    ap.add_argument("--validate-every", type=int, default=None, help="steps between validation passes")
+    ap.add_argument("--states", type=int, default=None, help="observed states per step (B), across all devices")
+    ap.add_argument("--actions-per-state", type=int, default=None,
+                    help="actions per state (K): one backbone pass serves K action-motion pairs")
+    ap.add_argument("--points", type=int, default=None, help="points per cloud (N)")
+    ap.add_argument("--lr", type=float, default=None, help="peak learning rate (AdamW)")
+    ap.add_argument("--warmup", type=int, default=None, help="linear warm-up steps")
+    ap.add_argument("--schedule", choices=["cosine", "constant"], default=None,
+                    help="learning-rate schedule after the warm-up")
+    ap.add_argument("--seed", type=int, default=None, help="seed of objects, initialisation and the data stream")
+    ap.add_argument("--model", choices=["small", "base"], default=None,
+                    help="model size preset (default: small for --preset cpu, base for gpu)")
+    ap.add_argument("--objects", default=None,
+                    help="folder of PartNet-Mobility-style object folders to train on (converted once, cached in "
+                    "--out); default: procedural objects of the 11 training categories")
+    ap.add_argument("--num-objects", type=int, default=None, help="how many procedural training objects")
+    ap.add_argument("--cache", default=None, help="folder caching generated/converted objects (default: --out)")
+    ap.add_argument("--all-categories", action="store_true",
+                    help="allow --objects of the 10 test categories (they are refused otherwise)")
+    ap.add_argument("--online-after", type=int, default=None,
+                    help="warm-up steps before 30%% of each state's actions are chosen by the model's movability")
+    ap.add_argument("--online-fraction", type=float, default=None, help="share of online actions (paper: 0.3)")
+    ap.add_argument("--chunk", type=int, default=None, help="engine vmap chunk (bounds device memory)")
+    ap.add_argument("--distributed", action="store_true",
+                    help="call jax.distributed.initialize() first (multi-host; reads JAX's coordinator settings "
+                    "from the environment or the cluster)")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar (logs only)")
+    return ap
 
 
 def main(argv: list[str] | None = None) -> int:
-    d = DatagenConfig()
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--out", default=d.out, help=f"output folder (objects cache, stats, sample, figure); default {d.out}")
-    ap.add_argument("--objects", type=int, default=d.objects,
-                    help=f"procedural objects, cycled over the 11 training categories (default {d.objects})")
-    ap.add_argument("--points", type=int, default=d.points, help=f"surface samples per object (default {d.points})")
-    ap.add_argument("--cloud", type=int, default=d.cloud, help=f"points per observed cloud (default {d.cloud})")
-    ap.add_argument("--batch", type=int, default=d.batch, help=f"interactions per device call (default {d.batch})")
-    ap.add_argument("--batches", type=int, default=d.batches, help=f"device calls (default {d.batches})")
-    ap.add_argument("--chunk", type=int, default=None, help="vmap at most this many envs at once (memory bound)")
-    ap.add_argument("--seed", type=int, default=d.seed, help="seed for objects and sampling (default 0)")
-    args = ap.parse_args(argv)
-    if args.batch < 1 or args.batches < 1 or args.objects < 1:
-        ap.error("--batch, --batches and --objects must be positive")
-    run(DatagenConfig(out=args.out, objects=args.objects, points=args.points, cloud=args.cloud, batch=args.batch,
-                      batches=args.batches, seed=args.seed, chunk=args.chunk))
+    args = build_parser().parse_args(argv)
+    import jax
+
+    if args.distributed:
+        jax.distributed.initialize()
+    from converters.errors import InputError
+    from mjx_iad import training
+    from mjx_iad.model import MotionPriorConfig
+
+    name = args.preset or ("gpu" if jax.default_backend() == "gpu" else "cpu")
+    out = args.out or f"runs/train-{name}"
+    if args.resume:
+        try:
+            cfg = training.load_config(out)
+        except training.TrainingError as e:
+            print(f"train: error: {e}", file=sys.stderr)
+            return 2
+        overrides = {"steps": args.steps, "checkpoint_every": args.checkpoint_every, "log_every": args.log_every,
+                     "validate_every": args.validate_every}
+    else:
+        overrides = {"out": out, "steps": args.steps, "checkpoint_every": args.checkpoint_every,
+                     "log_every": args.log_every, "validate_every": args.validate_every, "states": args.states,
+                     "actions_per_state": args.actions_per_state, "points": args.points,
+                     "learning_rate": args.lr, "warmup_steps": args.warmup, "schedule": args.schedule,
+                     "seed": args.seed, "object_dir": args.objects, "cache": args.cache, "objects": args.num_objects,
+                     "all_categories": args.all_categories or None, "online_after": args.online_after,
+                     "online_fraction": args.online_fraction, "chunk": args.chunk}
+        if args.model:
+            overrides["model"] = getattr(MotionPriorConfig, args.model)()
+        cfg = training.preset(name)
+    import dataclasses
+
+    cfg = dataclasses.replace(cfg, **{k: v for k, v in overrides.items() if v is not None})
+    for flag, v in (("--steps", cfg.steps), ("--states", cfg.states), ("--actions-per-state", cfg.actions_per_state),
+                    ("--points", cfg.points), ("--log-every", cfg.log_every),
+                    ("--checkpoint-every", cfg.checkpoint_every), ("--validate-every", cfg.validate_every)):
+        if v < 1:
+            print(f"train: error: {flag} must be positive (got {v})", file=sys.stderr)
+            return 2
+    try:
+        summary = training.train(cfg, resume=args.resume, progress=not args.no_progress)
+    except (training.TrainingError, InputError) as e:
+        print(f"train: error: {e}", file=sys.stderr)
+        return 1 if isinstance(e, training.TrainingError) else 2
+    val = summary.get("validation", {})
+    print(f"trained {summary['step']} steps ({summary['pairs_seen']:,} pairs) in {summary['wall_s']:.0f} s; "
+          + ", ".join(f"{k} {v:.4f}" for k, v in val.items()) + f"; bundle {summary['bundle']}")
+    if summary.get("stopped_by"):
+        return 130 if summary["stopped_by"] == "SIGINT" else 143
     return 0
 
 

@@ -1,0 +1,737 @@
+"""Training the motion prior on the fly from the MJX engine (paper, sections 3.2 and 4.2).
+
+No dataset on disk: every step the engine generates a fresh batch of B observed states x K actions
+(:meth:`mjx_iad.sim.interaction.Engine.generate`) on the device from the step's key, and the pure
+:func:`make_train_step` consumes it. A pair is therefore never stale (it is made with the step that
+uses it), and the data stream is a function of (seed, step) alone, so ``--resume`` continues it
+exactly. After ``online_after`` steps a fraction of each state's actions is chosen where the current
+model predicts the part moves (online sampling, paper ref. [28]).
+
+Data parallel over every visible device (:mod:`jax.sharding`): the states axis of the batch is
+sharded on a one-axis ``data`` mesh, parameters and optimiser state are replicated, and XLA inserts
+the gradient all-reduce. One code path serves 1 and many devices (and, after
+``jax.distributed.initialize``, many hosts).
+
+Checkpoints: an orbax ``CheckpointManager`` under ``OUT/checkpoints`` (atomic: orbax writes to a
+temporary folder and renames it), every ``checkpoint_every`` steps and at exit, SIGINT/SIGTERM
+included. ``OUT/config.json`` holds the training, model and engine configuration, so a run and its
+checkpoints rebuild from the folder alone; :func:`mjx_iad.model.checkpoint.export` writes the small
+inference bundle (parameters + config + card) that evaluation loads.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import signal
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax import struct
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
+
+from mjx_iad.model import LossConfig, MotionPrior, MotionPriorConfig, motion_prior_loss
+from mjx_iad.objects.registry import TEST_CATEGORIES, TRAIN_CATEGORIES
+
+
+class TrainingError(RuntimeError):
+    """A training run cannot go on (non-finite loss, incompatible resume); the message says why and what to do."""
+
+
+# ---------------------------------------------------------------------------------------------
+# Configuration
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class AugmentConfig:
+    """Make the prior robust to the clouds of a real depth camera (rendered RGB-D at evaluation)."""
+
+    depth_noise: float = 0.003  # metres, std of a shift along each point's viewing ray
+    normal_noise: float = 0.15  # std of a Gaussian added to unit normals before renormalising
+    rgb_noise: float = 0.03  # std added to colours in [0, 1]
+    drop_fraction: float = 0.15  # points replaced by copies of other points (static shapes; never action points)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    out: str = "runs/train"
+    cache: str | None = None  # where generated/converted objects are cached (default: OUT)
+    preset: str = "cpu"
+    steps: int = 300
+    states: int = 8  # B observed states per step
+    actions_per_state: int = 8  # K actions per state (one backbone pass serves all K)
+    points: int = 512  # N points per cloud
+    surface_points: int = 4096  # P surface samples per object (the observation pool)
+    zbuffer: int = 64  # z-buffer resolution of the engine's camera (pixels per side)
+    objects: int = 11  # procedural training objects, cycled over the 11 training categories
+    object_dir: str | None = None  # a folder of PartNet-Mobility-style objects instead
+    all_categories: bool = False  # allow --objects of test categories
+    val_objects: int = 10  # procedural objects of the 10 TEST categories (never trained on)
+    val_states: int = 32
+    val_actions: int = 4
+    learning_rate: float = 2e-3
+    warmup_steps: int = 30
+    schedule: str = "cosine"  # cosine | constant (after the warm-up)
+    weight_decay: float = 1e-4
+    grad_clip: float = 1.0
+    seed: int = 0
+    log_every: int = 1
+    checkpoint_every: int = 100
+    validate_every: int = 100
+    keep_checkpoints: int = 2
+    online_after: int = 100  # steps of uniform actions before online sampling starts
+    online_fraction: float = 0.3  # share of each state's actions chosen by the model's movability
+    online_candidates: int = 32  # candidate (point, direction) pairs scored per state
+    online_temperature: float = 0.3  # softmax temperature over movability (paper, Eq. 8)
+    chunk: int | None = None  # engine vmap chunk (device memory)
+    model: MotionPriorConfig = field(default_factory=MotionPriorConfig.small)
+    loss: LossConfig = field(default_factory=LossConfig)
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
+
+    @property
+    def pairs_per_step(self) -> int:
+        return self.states * self.actions_per_state
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["model"] = self.model.to_dict()
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> TrainConfig:
+        d = dict(d)
+        d["model"] = MotionPriorConfig.from_dict(d["model"])
+        d["loss"] = LossConfig(**d["loss"])
+        d["augment"] = AugmentConfig(**d["augment"])
+        return cls(**d)
+
+
+def preset(name: str, **overrides) -> TrainConfig:
+    """``cpu``: a small model on 11 procedural objects, visibly learning in a few minutes on 2 cores.
+    ``gpu``: the full model, N = 4096 points, 64 states x 16 actions per step."""
+    if name == "cpu":
+        cfg = TrainConfig(preset="cpu")
+    elif name == "gpu":
+        cfg = TrainConfig(
+            preset="gpu", steps=20000, states=64, actions_per_state=16, points=4096, surface_points=16384,
+            zbuffer=128, objects=330, val_objects=100, val_states=256, val_actions=8, learning_rate=1e-3,
+            warmup_steps=500, log_every=50, checkpoint_every=1000, validate_every=1000, online_after=2000,
+            online_candidates=64, model=MotionPriorConfig.base())
+    else:
+        raise ValueError(f"unknown preset {name!r}: choose cpu or gpu")
+    return dataclasses.replace(cfg, **{k: v for k, v in overrides.items() if v is not None})
+
+
+# ---------------------------------------------------------------------------------------------
+# Train state and the pure step
+# ---------------------------------------------------------------------------------------------
+
+
+@struct.dataclass
+class TrainState:
+    step: jax.Array  # () int32: optimiser steps taken
+    params: Any
+    opt_state: Any
+    key: jax.Array  # (2,) uint32 base key; step keys are fold_in(key, step)
+    bad_steps: jax.Array  # () int32: steps whose loss or gradient was not finite (their update was skipped)
+
+
+def make_optimizer(cfg: TrainConfig) -> tuple[optax.GradientTransformation, optax.Schedule]:
+    if cfg.schedule == "cosine":
+        lr = optax.warmup_cosine_decay_schedule(0.0, cfg.learning_rate, max(cfg.warmup_steps, 1),
+                                                max(cfg.steps, cfg.warmup_steps + 1), cfg.learning_rate * 0.02)
+    elif cfg.schedule == "constant":
+        lr = optax.join_schedules([optax.linear_schedule(0.0, cfg.learning_rate, max(cfg.warmup_steps, 1)),
+                                   optax.constant_schedule(cfg.learning_rate)], [max(cfg.warmup_steps, 1)])
+    else:
+        raise ValueError(f"unknown schedule {cfg.schedule!r}: cosine or constant")
+    return optax.chain(optax.clip_by_global_norm(cfg.grad_clip),
+                       optax.adamw(lr, weight_decay=cfg.weight_decay)), lr
+
+
+def init_state(model: MotionPrior, tx: optax.GradientTransformation, cfg: TrainConfig) -> TrainState:
+    key = jax.random.PRNGKey(cfg.seed)
+    b, k, n = 1, 1, cfg.points
+    xyz = jax.random.normal(jax.random.fold_in(key, 1), (b, n, 3)) * 0.3 + jnp.array([0.0, 0.0, 5.0])
+    params = model.init({"params": jax.random.fold_in(key, 2), "shuffle": jax.random.fold_in(key, 3)}, xyz,
+                        jnp.zeros((b, n, 6)), jnp.zeros((b, k), jnp.int32), xyz[:, :k], jnp.ones((b, k, 3)) / 3**0.5,
+                        train=False)["params"]
+    return TrainState(jnp.zeros((), jnp.int32), params, tx.init(params), jax.random.fold_in(key, 4),
+                      jnp.zeros((), jnp.int32))
+
+
+def augment(key: jax.Array, xyz, features, cloud_index, cfg: AugmentConfig):
+    """Noisy copies of a batch of clouds and the index map of the points (for the mask labels).
+
+    xyz (B, N, 3) camera frame, features (B, N, 6) RGB + normals, cloud_index (B, K) action points.
+    Returns xyz, features, index (B, N) with xyz_new[:, i] = noisy xyz[:, index[:, i]].
+    """
+    b, n, _ = xyz.shape
+    k_drop, k_pick, k_depth, k_normal, k_rgb = jax.random.split(key, 5)
+    is_action = jnp.zeros((b, n), bool).at[jnp.arange(b)[:, None], cloud_index].set(True)
+    keep = (jax.random.uniform(k_drop, (b, n)) >= cfg.drop_fraction) | is_action
+
+    def refill(key, keep):  # dropped slots take copies of kept points
+        pick = jax.random.choice(key, n, (n,), p=keep / jnp.sum(keep))
+        return jnp.where(keep, jnp.arange(n), pick)
+
+    index = jax.vmap(refill)(jax.random.split(k_pick, b), keep)  # (B, N)
+    xyz = jnp.take_along_axis(xyz, index[..., None], axis=1)
+    features = jnp.take_along_axis(features, index[..., None], axis=1)
+    ray = xyz / jnp.linalg.norm(xyz, axis=-1, keepdims=True)
+    xyz = xyz + ray * cfg.depth_noise * jax.random.normal(k_depth, (b, n, 1))
+    normal = features[..., 3:] + cfg.normal_noise * jax.random.normal(k_normal, (b, n, 3))
+    normal = normal / jnp.maximum(jnp.linalg.norm(normal, axis=-1, keepdims=True), 1e-6)
+    normal = jnp.where(jnp.sum(normal * xyz, -1, keepdims=True) > 0, -normal, normal)  # face the camera
+    rgb = jnp.clip(features[..., :3] + cfg.rgb_noise * jax.random.normal(k_rgb, (b, n, 3)), 0.0, 1.0)
+    return xyz, jnp.concatenate([rgb, normal], axis=-1), index
+
+
+@struct.dataclass
+class Targets:
+    """The labels the loss reads (camera frame), after augmentation."""
+
+    motion: jax.Array  # (B, K, 4, 4)
+    local_rotation: jax.Array  # (B, K, 3, 3)
+    local_translation: jax.Array  # (B, K, 3)
+    mask: jax.Array  # (B, K, N) bool
+    end_state: jax.Array  # (B, K) bool
+
+
+def prepare(key: jax.Array, batch, cfg: TrainConfig, train: bool = True):
+    """Network inputs and targets of an engine batch: (xyz, features, cloud_index, position, direction), Targets.
+
+    With ``train`` the cloud is augmented; p then moves with its cloud point and the local translation
+    label is recomputed for the moved p from the true motion (Eq. 3), so labels stay exact.
+    """
+    xyz, features, ci = batch.cloud.xyz, batch.cloud.features, batch.cloud_index
+    mask, position = batch.mask, batch.position
+    if train:
+        xyz_new, features, index = augment(key, xyz, features, ci, cfg.augment)
+        shift = jnp.take_along_axis(xyz_new, ci[..., None], axis=1) - jnp.take_along_axis(xyz, ci[..., None], axis=1)
+        position = position + shift
+        mask = jnp.take_along_axis(mask, index[:, None, :], axis=2)
+        xyz = xyz_new
+    rot = batch.motion[..., :3, :3]
+    t_local = batch.motion[..., :3, 3] - jnp.einsum("bkij,bkj->bki", jnp.eye(3) - rot, position)
+    targets = Targets(batch.motion, rot, t_local, mask, batch.end_state)
+    return (xyz, features, ci, position, batch.direction), targets
+
+
+def make_train_step(model: MotionPrior, tx: optax.GradientTransformation, cfg: TrainConfig) -> Callable:
+    """The pure ``train_step(state, batch) -> (state, metrics)``; jit it at the edge, donating ``state``.
+
+    A step whose loss or gradient is not finite leaves parameters and optimiser state unchanged and
+    counts in ``state.bad_steps``; the host stops at the next log with a clear message.
+    """
+
+    def train_step(state: TrainState, batch):
+        key = jax.random.fold_in(state.key, state.step)
+        k_aug, k_shuffle = jax.random.split(key)
+        inputs, targets = prepare(k_aug, batch, cfg, train=True)
+
+        def loss_fn(params):
+            pred = model.apply({"params": params}, *inputs, train=True, rngs={"shuffle": k_shuffle})
+            return motion_prior_loss(pred, targets, batch.valid, cfg.loss)
+
+        (loss, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
+        grad_norm = optax.global_norm(grads)
+        updates, opt_state = tx.update(grads, state.opt_state, state.params)
+        params = optax.apply_updates(state.params, updates)
+        finite = jnp.isfinite(loss) & jnp.isfinite(grad_norm)
+        keep = lambda new, old: jax.tree_util.tree_map(lambda a, b: jnp.where(finite, a, b), new, old)  # noqa: E731
+        new_state = state.replace(step=state.step + 1, params=keep(params, state.params),
+                                  opt_state=keep(opt_state, state.opt_state),
+                                  bad_steps=state.bad_steps + (~finite).astype(jnp.int32))
+        metrics = dict(metrics, loss=loss, grad_norm=grad_norm, finite=finite)
+        return new_state, metrics
+
+    return train_step
+
+
+def make_eval_step(model: MotionPrior, cfg: TrainConfig) -> Callable:
+    """``eval_step(params, batch) -> metrics`` on un-augmented clouds: the paper's Table 2 quantities.
+
+    transform_mse: mean squared error of the 16 entries of the predicted vs true 4x4 motion (camera
+    frame); mask_iou: IoU of the predicted mask (logit > 0) and the true one; end_state_accuracy;
+    contact_error_m: distance between the predicted and true positions of p after the motion. All are
+    means over valid actions (static-point actions included, as in training).
+    """
+
+    def eval_step(params, batch):
+        inputs, targets = prepare(jax.random.PRNGKey(0), batch, cfg, train=False)
+        pred = model.apply({"params": params}, *inputs, train=False)
+        return motion_metrics(pred, targets, batch.position, batch.valid)
+
+    return eval_step
+
+
+def motion_metrics(pred, targets: Targets, position, valid) -> dict:
+    """Table 2 metrics of a prediction (see :func:`make_eval_step`); position (B, K, 3) camera frame."""
+    w = valid.astype(jnp.float32)
+    denom = jnp.maximum(jnp.sum(w), 1.0)
+    mean = lambda x: jnp.sum(x * w) / denom  # noqa: E731
+    mse = jnp.mean((pred.transform - targets.motion) ** 2, axis=(-2, -1))
+    pm = pred.mask_logits > 0
+    inter = jnp.sum(pm & targets.mask, -1)
+    union = jnp.sum(pm | targets.mask, -1)
+    iou = jnp.where(union > 0, inter / jnp.maximum(union, 1), 1.0)
+    end_ok = (pred.end_state_logit > 0) == targets.end_state
+
+    def moved(t):
+        return jnp.einsum("bkij,bkj->bki", t[..., :3, :3], position) + t[..., :3, 3]
+
+    contact = jnp.linalg.norm(moved(pred.transform) - moved(targets.motion), axis=-1)
+    return {"transform_mse": mean(mse), "mask_iou": mean(iou), "end_state_accuracy": mean(end_ok),
+            "contact_error_m": mean(contact), "confidence": mean(pred.confidence)}
+
+
+# ---------------------------------------------------------------------------------------------
+# Online sampling: actions where the current model predicts motion
+# ---------------------------------------------------------------------------------------------
+
+
+def make_proposer(model: MotionPrior, cfg: TrainConfig) -> Callable:
+    """``propose(params, key, cloud, part_points) -> (cloud_index (B, K), direction (B, K, 3), use (B, K))``.
+
+    For each state, ``online_candidates`` random (point of the acted part, direction on the sphere)
+    pairs are scored with the model's movability Omega = ||I - T||_F (paper, Eq. 7); the first
+    ``round(online_fraction K)`` actions are drawn from softmax(Omega / temperature) over them (Eq. 8),
+    the others stay uniform (``use`` False). ``part_points`` (B, N) bool marks the cloud points of the
+    acted part (the sampler knows it; the model does not see it).
+    """
+    k_online = int(round(cfg.online_fraction * cfg.actions_per_state))
+    c = cfg.online_candidates
+
+    def propose(params, key, cloud, part_points):
+        b, n = part_points.shape
+        k_pt, k_dir, k_pick = jax.random.split(key, 3)
+        weights = part_points.astype(jnp.float32) + 1e-9
+        idx = jax.vmap(lambda kk, w: jax.random.choice(kk, n, (c,), p=w / jnp.sum(w)))(jax.random.split(k_pt, b),
+                                                                                       weights)  # (B, C)
+        u = jax.random.normal(k_dir, (b, c, 3))
+        u = u / jnp.linalg.norm(u, axis=-1, keepdims=True)
+        p = jnp.take_along_axis(cloud.xyz, idx[..., None], axis=1)  # (B, C, 3)
+        feats = model.apply({"params": params}, cloud.xyz, cloud.features, train=False, method=MotionPrior.encode)
+        motion = model.apply({"params": params}, feats, idx, p, u, method=MotionPrior.motion)
+        omega = jnp.linalg.norm(jnp.eye(4) - motion.transform, axis=(-2, -1))  # (B, C)
+        logits = jax.lax.stop_gradient(omega) / cfg.online_temperature
+        pick = jax.random.categorical(k_pick, logits[:, None, :], axis=-1, shape=(b, k_online))  # (B, K_on)
+        k = cfg.actions_per_state
+        chosen_idx = jnp.zeros((b, k), jnp.int32).at[:, :k_online].set(jnp.take_along_axis(idx, pick, axis=1))
+        chosen_u = jnp.zeros((b, k, 3)).at[:, :k_online].set(jnp.take_along_axis(u, pick[..., None], axis=1))
+        use = jnp.broadcast_to(jnp.arange(k) < k_online, (b, k))
+        return chosen_idx, chosen_u, use
+
+    return propose
+
+
+def generate_online(engine, key: jax.Array, lib, num_states: int, actions_per_state: int, propose: Callable):
+    """The engine's batch (as ``Engine.generate``) with some actions chosen by ``propose``.
+
+    The engine's stages run as in :meth:`Engine.generate` (state, observation, uniform actions); then
+    ``propose(key, cloud (B,), part_points (B, N)) -> (cloud_index, direction, use)`` (camera frame)
+    replaces the non-static actions where ``use`` is set by the chosen cloud point (its world position
+    and normal) and direction, and the engine simulates and labels all K actions.
+    """
+    keys = jax.random.split(key, num_states + 1)
+
+    def observe_one(k):
+        k = jax.random.split(k, 3)
+        st = engine.sample_state(k[0], lib, actions_per_state)
+        cloud, visible = engine.observe(k[1], lib, st)
+        return st, cloud, engine.choose_actions(k[2], st, visible)
+
+    st, cloud, actions = jax.vmap(observe_one)(keys[1:])
+    part_points = jax.vmap(lambda sub, body: sub[body])(st.subtree, cloud.body)  # (B, N)
+    idx, u_c, use = propose(keys[0], cloud, part_points)
+    use = use & ~actions.static
+    r_wc = st.camera_rotation  # (B, 3, 3): p_w = R_wc p_c + eye
+    p_w = jnp.einsum("bij,bkj->bki", r_wc, jnp.take_along_axis(cloud.xyz, idx[..., None], axis=1))
+    p_w = p_w + st.camera_position[:, None]
+    n_w = jnp.einsum("bij,bkj->bki", r_wc, jnp.take_along_axis(cloud.normal, idx[..., None], axis=1))
+    u_w = jnp.einsum("bij,bkj->bki", r_wc, u_c)
+    pick = lambda new, old: jnp.where(use[..., None], new, old)  # noqa: E731
+    actions = actions.replace(position=pick(p_w, actions.position), normal=pick(n_w, actions.normal),
+                              direction=pick(u_w, actions.direction), valid=actions.valid | use)
+    return jax.vmap(engine.act, in_axes=(None, 0, 0, 0))(lib, st, cloud, actions)
+
+
+# ---------------------------------------------------------------------------------------------
+# Host side: objects, logging, checkpoints, the loop
+# ---------------------------------------------------------------------------------------------
+
+
+def training_objects(cfg: TrainConfig, cache: Path, log=print) -> list[str]:
+    """Converted MJCF folders to train on: procedural (default) or ``cfg.object_dir`` (converted once, cached)."""
+    from mjx_iad.datagen import procedural_objects
+
+    if cfg.object_dir is None:
+        return procedural_objects(cache / "objects", cfg.objects, TRAIN_CATEGORIES, cfg.seed)
+    from converters.errors import InputError
+    from converters.urdf2mjcf import convert
+
+    src = Path(cfg.object_dir)
+    if not src.is_dir():
+        raise InputError(src, None, "not a folder", "pass --objects DIR with PartNet-Mobility-style object folders")
+    folders = []
+    for obj in sorted(p for p in src.iterdir() if p.is_dir()):
+        if (obj / "model.xml").is_file():
+            out = obj
+        elif (obj / "mobility.urdf").is_file():
+            out = cache / "converted" / obj.name
+            if not (out / "model.xml").is_file():
+                convert(obj, out)
+        else:
+            continue
+        summary = json.loads((out / "summary.json").read_text()) if (out / "summary.json").is_file() else {}
+        category = summary.get("category")
+        if not cfg.all_categories and category not in TRAIN_CATEGORIES:
+            raise InputError(obj, None, f"category {category!r} is not one of the 11 training categories "
+                             f"{', '.join(TRAIN_CATEGORIES)}",
+                             "remove it (the test categories must stay unseen) or pass --all-categories")
+        folders.append(str(out))
+    if not folders:
+        raise InputError(src, None, "no object folders (mobility.urdf or model.xml) found",
+                         "point --objects at a folder of PartNet-Mobility object folders")
+    log(f"objects: {len(folders)} from {src}")
+    return folders
+
+
+class MetricsLog:
+    """``OUT/metrics.csv`` (one row per logged step) and TensorBoard event files under ``OUT/tb``."""
+
+    def __init__(self, out: Path, resume_step: int):
+        self.path = out / "metrics.csv"
+        self.val_path = out / "validation.csv"
+        for p in (self.path, self.val_path):  # on resume, drop rows past the restored step (they will be redone)
+            if p.is_file():
+                rows = list(csv.DictReader(p.open()))
+                keep = [r for r in rows if int(r["step"]) <= resume_step]
+                if keep:
+                    with p.open("w", newline="") as f:
+                        w = csv.DictWriter(f, fieldnames=list(keep[0]))
+                        w.writeheader()
+                        w.writerows(keep)
+                else:
+                    p.unlink()
+        try:
+            from tensorboardX import SummaryWriter
+
+            self.tb = SummaryWriter(str(out / "tb"), purge_step=resume_step + 1)
+        except ImportError:  # optional at run time; a dependency of the package
+            self.tb = None
+
+    def _append(self, path: Path, row: dict) -> None:
+        new = not path.is_file()
+        with path.open("a", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(row))
+            if new:
+                w.writeheader()
+            w.writerow(row)
+
+    def write(self, step: int, row: dict, validation: bool = False) -> None:
+        row = {"step": step, **{k: (float(v) if not isinstance(v, str) else v) for k, v in row.items()}}
+        self._append(self.val_path if validation else self.path, row)
+        if self.tb is not None:
+            prefix = "val/" if validation else "train/"
+            for k, v in row.items():
+                if k != "step" and isinstance(v, float) and math.isfinite(v):
+                    self.tb.add_scalar(prefix + k, v, step)
+
+    def close(self) -> None:
+        if self.tb is not None:
+            self.tb.close()
+
+
+class _StopRequest:
+    """SIGINT/SIGTERM set a flag; the loop checkpoints and exits at the end of the current step."""
+
+    def __init__(self):
+        self.signal = None
+        self._old = {}
+
+    def __enter__(self):
+        for s in (signal.SIGINT, signal.SIGTERM):
+            try:
+                self._old[s] = signal.signal(s, self._handle)
+            except ValueError:  # not the main thread
+                pass
+        return self
+
+    def _handle(self, signum, frame):
+        self.signal = signum
+
+    def __exit__(self, *exc):
+        for s, h in self._old.items():
+            signal.signal(s, h)
+
+
+def put_global(tree, sharding: NamedSharding):
+    """Lay out a host pytree (the same values on every process) as global arrays with ``sharding``.
+
+    Unlike ``jax.device_put`` this also works when the mesh spans other processes' devices: each
+    process fills only the shards its own devices hold.
+    """
+    def put(x):
+        x = np.asarray(x)
+        return jax.make_array_from_callback(x.shape, sharding, lambda index: x[index])
+
+    return jax.tree_util.tree_map(put, jax.device_get(tree))
+
+
+def data_mesh() -> Mesh:
+    """A one-axis ``data`` mesh over every visible device (all hosts after jax.distributed.initialize)."""
+    return Mesh(np.array(jax.devices()), ("data",))
+
+
+def _engine(cfg: TrainConfig):
+    from mjx_iad.observe.camera import CameraConfig
+    from mjx_iad.observe.pointcloud import PointCloudConfig
+    from mjx_iad.sim.interaction import Engine, EngineConfig
+
+    return Engine(EngineConfig(camera=CameraConfig(height=cfg.zbuffer, width=cfg.zbuffer),
+                               cloud=PointCloudConfig(num_points=cfg.points)))
+
+
+def save_config(cfg: TrainConfig, engine, out: Path) -> None:
+    from converters.atomic import atomic_write_text
+
+    doc = {"train": cfg.to_dict(), "engine": dataclasses.asdict(engine.cfg)}
+    atomic_write_text(out / "config.json", json.dumps(doc, indent=1, default=list) + "\n")
+
+
+def load_config(out: Path) -> TrainConfig:
+    path = Path(out) / "config.json"
+    if not path.is_file():
+        raise TrainingError(f"{path}: no config.json, so there is no run to resume here; start one without --resume")
+    return TrainConfig.from_dict(json.loads(path.read_text())["train"])
+
+
+def train(cfg: TrainConfig, resume: bool = False, log=print, progress: bool = True) -> dict:
+    """Run (or resume) training into ``cfg.out``; returns the final summary (also ``OUT/summary.json``)."""
+    import orbax.checkpoint as ocp
+    from tqdm import tqdm
+
+    from mjx_iad.model import checkpoint as model_checkpoint
+    from mjx_iad.sim.library import LibraryConfig, build_library
+
+    out = Path(cfg.out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+    engine = _engine(cfg)
+    save_config(cfg, engine, out)
+    lib_cfg = LibraryConfig(num_points=cfg.surface_points, seed=cfg.seed)
+    cache = Path(cfg.cache).resolve() if cfg.cache else out
+    folders = training_objects(cfg, cache, log)
+    lib, meta = build_library(folders, lib_cfg)
+    from mjx_iad.datagen import procedural_objects
+
+    val_folders = procedural_objects(cache / "val_objects", cfg.val_objects, TEST_CATEGORIES, cfg.seed + 1000)
+    val_lib, val_meta = build_library(val_folders, lib_cfg)
+    mesh = data_mesh()
+    n_dev = mesh.devices.size
+    if cfg.states % n_dev or cfg.val_states % n_dev:
+        raise TrainingError(f"--states {cfg.states} and val_states {cfg.val_states} must be multiples of the "
+                            f"{n_dev} devices")
+    replicated, sharded = NamedSharding(mesh, P()), NamedSharding(mesh, P("data"))
+    lib = put_global(lib, replicated)
+    val_lib = put_global(val_lib, replicated)
+    log(f"library: {len(folders)} training objects ({len(meta.categories)} categories), {len(val_folders)} "
+        f"validation objects of the test categories; {n_dev} {jax.devices()[0].platform} device(s)")
+
+    model = MotionPrior(cfg.model)
+    tx, lr_schedule = make_optimizer(cfg)
+    state = put_global(init_state(model, tx, cfg), replicated)
+    n_params = sum(x.size for x in jax.tree_util.tree_leaves(state.params))
+    ckpt_dir = out / "checkpoints"
+    manager = ocp.CheckpointManager(ckpt_dir, options=ocp.CheckpointManagerOptions(
+        max_to_keep=cfg.keep_checkpoints, create=True, enable_async_checkpointing=False))
+    start = 0
+    if resume and manager.latest_step() is not None:
+        abstract = jax.tree_util.tree_map(ocp.utils.to_shape_dtype_struct, state)
+        state = manager.restore(manager.latest_step(), args=ocp.args.StandardRestore(abstract))
+        start = int(state.step)
+        log(f"resumed from {ckpt_dir} at step {start}")
+    elif resume:
+        log(f"--resume: no checkpoint in {ckpt_dir} yet, starting at step 0")
+    elif manager.latest_step() is not None:
+        raise TrainingError(f"{ckpt_dir} already holds checkpoints (step {manager.latest_step()}): pass --resume to "
+                            "continue that run, or choose another --out")
+
+    def generate(key, library, states, actions):
+        return engine.generate(key, library, states, actions, cfg.chunk)
+
+    data_key = jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 7)
+    gen_uniform = jax.jit(lambda key: generate(key, lib, cfg.states, cfg.actions_per_state), out_shardings=sharded)
+    propose = make_proposer(model, cfg)
+
+    def gen_online(params, key):
+        return generate_online(engine, key, lib, cfg.states, cfg.actions_per_state,
+                               lambda k, cloud, part_points: propose(params, k, cloud, part_points))
+
+    gen_online = jax.jit(gen_online, out_shardings=sharded)
+    train_step = jax.jit(make_train_step(model, tx, cfg), donate_argnums=(0,))
+    eval_step = jax.jit(make_eval_step(model, cfg))
+    val_batch = jax.jit(lambda key: generate(key, val_lib, cfg.val_states, cfg.val_actions),
+                        out_shardings=sharded)(jax.random.PRNGKey(cfg.seed + 12345))
+
+    metrics_log = MetricsLog(out, start)
+    summary: dict = {"params": int(n_params), "devices": n_dev, "platform": jax.devices()[0].platform}
+    pairs = cfg.pairs_per_step
+    last_val: dict = {}
+
+    def validate(step):
+        m = {k: float(v) for k, v in jax.device_get(eval_step(state.params, val_batch)).items()}
+        metrics_log.write(step, m, validation=True)
+        return m
+
+    def checkpoint(step):
+        manager.save(step, args=ocp.args.StandardSave(state), force=True)
+        manager.wait_until_finished()
+
+    bar = tqdm(total=cfg.steps, initial=start, disable=not progress, unit="step", dynamic_ncols=True)
+    t_log, step_log = time.perf_counter(), start
+    step = start
+    stopped_by = None
+    with _StopRequest() as stop:
+        for step in range(start + 1, cfg.steps + 1):
+            key = jax.random.fold_in(data_key, step)
+            if step > cfg.online_after and cfg.online_fraction > 0:
+                batch = gen_online(state.params, key)
+            else:
+                batch = gen_uniform(key)
+            state, metrics = train_step(state, batch)
+            last = step == cfg.steps or stop.signal is not None
+            if step % cfg.log_every == 0 or last:
+                m = jax.device_get(metrics)
+                bad = int(state.bad_steps)
+                if bad:
+                    good = manager.latest_step()
+                    raise TrainingError(
+                        f"non-finite loss or gradient at or before step {step} (loss {float(m['loss'])}); the last "
+                        f"good checkpoint is step {good} in {ckpt_dir}. Lower --lr or raise --warmup and --resume, "
+                        "or report the config.json of this run")
+                now = time.perf_counter()
+                rate = (step - step_log) * pairs / max(now - t_log, 1e-9)
+                t_log, step_log = now, step
+                row = {k: float(v) for k, v in m.items() if k != "finite"}
+                row.update(pairs_seen=step * pairs, pairs_per_s=rate, lr=float(lr_schedule(step)),
+                           wall_s=now - t_start)
+                metrics_log.write(step, row)
+                bar.set_postfix(loss=f"{row['loss']:.3f}", pairs_s=f"{rate:,.0f}")
+            bar.update(1)
+            if step % cfg.validate_every == 0 or last:
+                last_val = validate(step)
+                log(f"step {step}: validation " + ", ".join(f"{k} {v:.4f}" for k, v in last_val.items()))
+            if step % cfg.checkpoint_every == 0 or last:
+                checkpoint(step)
+            if stop.signal is not None:
+                stopped_by = signal.Signals(stop.signal).name
+                log(f"{stopped_by}: checkpointed step {step} in {ckpt_dir}; continue with --resume")
+                break
+    bar.close()
+    metrics_log.close()
+    if step == start and start > 0:
+        log(f"nothing to do: the run in {out} is already at step {start} (raise --steps to continue)")
+        last_val = validate(start)
+    final = int(state.step)
+    bundle = model_checkpoint.export(state.params, cfg.model, engine.cfg, out / "motion_prior", card={
+        "steps": final, "pairs_seen": final * pairs, "train_config": cfg.to_dict(), "validation": last_val,
+        "params": int(n_params), "platform": jax.devices()[0].platform, "devices": n_dev})
+    summary.update(step=final, pairs_seen=final * pairs, validation=last_val, stopped_by=stopped_by,
+                   wall_s=time.perf_counter() - t_start, bundle=str(bundle))
+    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float) + "\n")
+    try:
+        plot_curves(out)
+        plot_predictions(model, state.params, jax.device_get(val_batch), val_meta, cfg, out / "predictions.png")
+    except Exception as e:  # figures must never lose a finished run
+        log(f"warning: figures failed: {e}")
+    return summary
+
+
+# ---------------------------------------------------------------------------------------------
+# Figures
+# ---------------------------------------------------------------------------------------------
+
+
+def plot_curves(out: Path) -> None:
+    """``OUT/curves.png``: the loss terms and validation metrics over steps."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = list(csv.DictReader((out / "metrics.csv").open()))
+    val = list(csv.DictReader((out / "validation.csv").open())) if (out / "validation.csv").is_file() else []
+    steps = [int(r["step"]) for r in rows]
+    names = ("loss", "mask_bce", "geodesic", "translation_l2", "end_state_bce", "confidence_term")
+    terms = [k for k in names if k in rows[0]] or [k for k in rows[0] if k.startswith("loss")]
+    fig, axes = plt.subplots(1, 3, figsize=(15, 3.8))
+    for k in terms:
+        axes[0].plot(steps, [float(r[k]) for r in rows], label=k, lw=1)
+    axes[0].set_xlabel("step")
+    axes[0].set_title("training loss (Eq. 6) and its terms")
+    axes[0].legend(fontsize=7)
+    if val:
+        vs = [int(r["step"]) for r in val]
+        axes[1].plot(vs, [float(r["transform_mse"]) for r in val], "o-", label="transform MSE")
+        axes[1].set_yscale("log")
+        axes[1].set_title("validation (test categories): transform MSE")
+        axes[2].plot(vs, [float(r["mask_iou"]) for r in val], "o-", label="mask IoU")
+        axes[2].plot(vs, [float(r["end_state_accuracy"]) for r in val], "s-", label="end-state accuracy")
+        axes[2].set_ylim(0, 1)
+        axes[2].legend(fontsize=8)
+        axes[2].set_title("validation: mask IoU, end-state accuracy")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out / "curves.png", dpi=110)
+    plt.close(fig)
+
+
+def plot_predictions(model, params, batch, meta, cfg: TrainConfig, path: Path, count: int = 4) -> None:
+    """Predicted vs true mask and motion of p for a few validation actions that move their part."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    inputs, targets = prepare(jax.random.PRNGKey(0), batch, cfg, train=False)
+    pred = jax.device_get(jax.jit(lambda p, *a: model.apply({"params": p}, *a, train=False))(params, *inputs))
+    ok = np.asarray(batch.valid & batch.success)
+    ok = ok if ok.any() else np.asarray(batch.valid)
+    picks = [(b, int(np.argmax(ok[b]))) for b in np.flatnonzero(ok.any(axis=1))][:count]  # one per state
+    fig = plt.figure(figsize=(4.2 * len(picks), 8))
+    for j, (b, k) in enumerate(picks):
+        xyz = np.asarray(batch.cloud.xyz[b])
+        p = np.asarray(batch.position[b, k])
+        for row, (mask, t, title) in enumerate(((batch.mask[b, k], batch.motion[b, k], "true"),
+                                                 (pred.mask_logits[b, k] > 0, pred.transform[b, k], "predicted"))):
+            ax = fig.add_subplot(2, len(picks), row * len(picks) + j + 1, projection="3d")
+            m = np.asarray(mask)
+            ax.scatter(xyz[~m, 0], xyz[~m, 2], -xyz[~m, 1], s=0.4, c="0.65")
+            ax.scatter(xyz[m, 0], xyz[m, 2], -xyz[m, 1], s=0.7, c="tab:orange")
+            q = np.asarray(t)[:3, :3] @ p + np.asarray(t)[:3, 3]
+            ax.plot([p[0], q[0]], [p[2], q[2]], [-p[1], -q[1]], c="tab:blue", lw=2)
+            u = np.asarray(batch.direction[b, k])
+            ax.quiver(p[0], p[2], -p[1], u[0] * 0.3, u[2] * 0.3, -u[1] * 0.3, color="tab:red")
+            name = meta.names[int(batch.object[b])]
+            ax.set_title(f"{title}: {name}\n|p'-p| {np.linalg.norm(q - p):.3f} m", fontsize=8)
+            ax.view_init(elev=5, azim=-80)
+            ax.set_axis_off()
+    fig.suptitle("validation pairs (test categories): orange = mask, red = action u, blue = p moved by the motion")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

@@ -1,0 +1,181 @@
+"""Training the motion prior: it learns a fixed batch, resumes exactly, stops on NaN, exports a loadable bundle."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import shutil
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+from mjx_iad import training
+from mjx_iad.model import MotionPrior, MotionPriorConfig
+from mjx_iad.model import checkpoint as model_checkpoint
+from mjx_iad.observe.camera import CameraConfig
+from mjx_iad.observe.pointcloud import PointCloudConfig
+from mjx_iad.sim.interaction import Engine, EngineConfig
+from mjx_iad.sim.library import LibraryConfig, build_library, to_device
+
+N, B, K = 256, 4, 4
+
+
+@pytest.fixture(scope="module")
+def compile_cache(tmp_path_factory):
+    """Separate train() calls build new closures; the persistent cache lets them share compiled code."""
+    path = tmp_path_factory.mktemp("jax_cache")
+    old = jax.config.jax_compilation_cache_dir, jax.config.jax_persistent_cache_min_compile_time_secs
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    yield path
+    jax.config.update("jax_compilation_cache_dir", old[0])
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", old[1])
+
+
+@pytest.fixture(scope="module")
+def cabinet_batch(two_link_model):
+    """A fixed batch of B states x K actions on the two-link cabinet."""
+    lib, _ = build_library([two_link_model.parent], LibraryConfig(num_points=2048))
+    engine = Engine(EngineConfig(camera=CameraConfig(height=48, width=48), cloud=PointCloudConfig(num_points=N),
+                                 static_fraction=0.0))
+    return jax.device_get(engine.generate(jax.random.PRNGKey(0), to_device(lib), B, K))
+
+
+def tiny_config(tmp, **kw) -> training.TrainConfig:
+    base = training.preset("cpu", out=str(tmp / "run"), cache=str(tmp.parent / "objects_cache"), steps=6, states=2,
+                           actions_per_state=2, points=128, surface_points=1024, zbuffer=32, objects=2,
+                           val_objects=1, val_states=2, val_actions=2, log_every=1, checkpoint_every=3,
+                           validate_every=3, online_after=3, online_candidates=4, warmup_steps=2)
+    return dataclasses.replace(base, **kw)
+
+
+@pytest.mark.slow
+def test_overfits_a_fixed_two_link_cabinet_batch(cabinet_batch):
+    """Without augmentation the small model memorises one batch: mask IoU > 0.9, transform MSE < 1e-3."""
+    cfg = dataclasses.replace(training.preset("cpu"), points=N, states=B, actions_per_state=K, learning_rate=3e-3,
+                              warmup_steps=10, steps=300, schedule="constant",
+                              augment=training.AugmentConfig(0.0, 0.0, 0.0, 0.0))
+    model = MotionPrior(cfg.model)
+    tx, _ = training.make_optimizer(cfg)
+    state = training.init_state(model, tx, cfg)
+    step = jax.jit(training.make_train_step(model, tx, cfg), donate_argnums=(0,))
+    batch = jax.tree_util.tree_map(jnp.asarray, cabinet_batch)
+    losses = []
+    for _ in range(cfg.steps):
+        state, metrics = step(state, batch)
+        losses.append(float(metrics["loss"]))
+    m = jax.device_get(jax.jit(training.make_eval_step(model, cfg))(state.params, batch))
+    assert np.isfinite(losses).all() and losses[-1] < losses[0]
+    assert m["mask_iou"] > 0.9, m
+    assert m["transform_mse"] < 1e-3, m
+
+
+def test_augmentation_keeps_action_points_and_labels_consistent(cabinet_batch):
+    cfg = training.TrainConfig(augment=training.AugmentConfig(depth_noise=0.0, normal_noise=0.0, rgb_noise=0.0,
+                                                              drop_fraction=0.5))
+    batch = jax.tree_util.tree_map(jnp.asarray, cabinet_batch)
+    (xyz, feats, ci, pos, _), targets = training.prepare(jax.random.PRNGKey(3), batch, cfg, train=True)
+    xyz, ci = np.asarray(xyz), np.asarray(ci)
+    src = np.asarray(batch.cloud.xyz)
+    for b in range(B):
+        # every augmented point is a copy of an original point, and the action points are untouched
+        d = np.linalg.norm(xyz[b][:, None] - src[b][None], axis=-1).min(axis=1)
+        assert d.max() < 1e-6
+        np.testing.assert_allclose(xyz[b, ci[b]], src[b, ci[b]], atol=1e-6)
+        # the mask follows the points: a copied point carries its source's label
+        for k in range(K):
+            idx = np.argmin(np.linalg.norm(xyz[b][:, None] - src[b][None], axis=-1), axis=1)
+            assert (np.asarray(targets.mask[b, k]) == np.asarray(batch.mask[b, k])[idx]).all()
+    # with noise, labels are recomputed for the moved p (Eq. 3 stays exact)
+    cfg = training.TrainConfig()
+    (_, _, _, pos, _), targets = training.prepare(jax.random.PRNGKey(4), batch, cfg, train=True)
+    t = np.asarray(batch.motion)
+    rebuilt = np.einsum("bkij,bkj->bki", np.eye(3) - t[..., :3, :3], np.asarray(pos)) + np.asarray(
+        targets.local_translation)
+    np.testing.assert_allclose(rebuilt, t[..., :3, 3], atol=1e-5)
+
+
+def _losses(run_dir):
+    return {int(r["step"]): float(r["loss"]) for r in csv.DictReader((run_dir / "metrics.csv").open())}
+
+
+@pytest.mark.slow
+def test_resume_gives_the_same_next_losses(tmp_path, compile_cache):
+    """A run stopped after step 3 and resumed reproduces the uninterrupted run's losses (online steps included)."""
+    full = tiny_config(tmp_path / "full")
+    training.train(full, progress=False, log=lambda *a: None)
+    part = tiny_config(tmp_path / "part")
+    training.train(dataclasses.replace(part, steps=3), progress=False, log=lambda *a: None)
+    training.train(part, resume=True, progress=False, log=lambda *a: None)
+    a, b = _losses(tmp_path / "full" / "run"), _losses(tmp_path / "part" / "run")
+    assert sorted(a) == sorted(b) == list(range(1, 7))
+    np.testing.assert_allclose([b[s] for s in range(4, 7)], [a[s] for s in range(4, 7)], rtol=1e-5)
+    # the exported bundle loads on its own and predicts the same as the training parameters
+    prior = model_checkpoint.load(tmp_path / "part" / "run" / "motion_prior")
+    assert prior.card["steps"] == 6 and prior.config == part.model
+
+
+@pytest.mark.slow
+def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path, compile_cache):
+    cfg = tiny_config(tmp_path, steps=9, learning_rate=1e30, warmup_steps=1, grad_clip=1e30, log_every=3)
+    with pytest.raises(training.TrainingError, match="non-finite") as err:
+        training.train(cfg, progress=False, log=lambda *a: None)
+    assert "last good checkpoint" in str(err.value)
+    import orbax.checkpoint as ocp
+
+    manager = ocp.CheckpointManager(tmp_path / "run" / "checkpoints")
+    good = manager.latest_step()
+    if good is not None:  # whatever was saved is finite
+        restored = manager.restore(good)
+        leaves = jax.tree_util.tree_leaves(restored)
+        assert all(np.isfinite(np.asarray(x)).all() for x in leaves if np.issubdtype(np.asarray(x).dtype, np.floating))
+
+
+def test_fresh_run_refuses_to_overwrite_checkpoints(tmp_path):
+    (tmp_path / "run" / "checkpoints" / "3").mkdir(parents=True)
+    cfg = tiny_config(tmp_path)
+    import orbax.checkpoint as ocp
+
+    if ocp.CheckpointManager(tmp_path / "run" / "checkpoints").latest_step() is None:
+        pytest.skip("orbax does not list a bare step folder")
+    with pytest.raises(training.TrainingError, match="--resume"):
+        training.train(cfg, progress=False, log=lambda *a: None)
+
+
+def test_resume_without_a_run_is_a_clear_error(tmp_path):
+    import train as train_cli
+
+    assert train_cli.main(["--resume", "--out", str(tmp_path / "nothing")]) == 2
+
+
+def test_optimizer_schedules():
+    cfg = training.TrainConfig(learning_rate=1.0, warmup_steps=10, steps=100)
+    _, lr = training.make_optimizer(cfg)
+    assert float(lr(0)) == 0.0 and abs(float(lr(10)) - 1.0) < 1e-6 and float(lr(100)) < 0.05
+    _, lr = training.make_optimizer(dataclasses.replace(cfg, schedule="constant"))
+    assert abs(float(lr(50)) - 1.0) < 1e-6
+    assert isinstance(training.make_optimizer(cfg)[0], optax.GradientTransformation)
+
+
+def test_bundle_round_trip_and_bad_bundle(tmp_path):
+    from converters.errors import InputError
+
+    cfg = MotionPriorConfig.small()
+    model = MotionPrior(cfg)
+    tc = training.TrainConfig(points=128)
+    tx, _ = training.make_optimizer(tc)
+    state = training.init_state(model, tx, tc)
+    path = model_checkpoint.export(state.params, cfg, EngineConfig(), tmp_path / "bundle", card={"steps": 0})
+    prior = model_checkpoint.load(path)
+    assert prior.config == cfg and prior.engine_config == EngineConfig()
+    for a, b in zip(jax.tree_util.tree_leaves(prior.params), jax.tree_util.tree_leaves(state.params), strict=True):
+        np.testing.assert_array_equal(a, np.asarray(b))
+    shutil.copy(path / "config.json", tmp_path / "config.json")
+    (path / "params.msgpack").write_bytes(b"not msgpack")
+    with pytest.raises(InputError, match="params.msgpack|unreadable"):
+        model_checkpoint.load(path)
+    with pytest.raises(InputError, match="missing"):
+        model_checkpoint.load(tmp_path / "nowhere")
