@@ -1,0 +1,113 @@
+"""The motion prior's training loss, the paper's Eq. 6, and its metrics.
+
+Per action a = (p, u) on a state:
+
+    l(a) = BCE(m_p) + c_a (lambda_M (geo(R_L, R_L_bar) + lambda_L2 ||t_L - t_L_bar||) + lambda_e BCE(e_a))
+           - lambda_c log c_a
+
+averaged over the valid actions. Rotations in radians, translations in metres (camera frame).
+
+Default weights (the paper does not give its values), chosen from the scales of the terms:
+
+- ``lambda_L2 = 5``: t_L is the displacement of p (at most the 0.18 m action); a rotation error of
+  theta moves a point at the typical lever arm of 0.2 m by 0.2 theta, so 5 m^-1 puts one metre of
+  translation error on par with the rotation error that causes it there;
+- ``lambda_M = lambda_e = 1``: the geodesic (rad) and the two BCEs (nats, 0.69 at chance) are of one
+  order, and the mask BCE enters unweighted in Eq. 6;
+- ``lambda_c = 0.5``: minimising c L - lambda_c log c over c gives c* = min(1, lambda_c / L): full
+  confidence while the weighted motion loss L is below 0.5 (e.g. 0.2 rad and 6 cm off), and below the
+  AD loop's 0.1 cut only once L > 5, i.e. for motions that are plainly unpredictable.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import optax
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    lambda_M: float = 1.0  # motion loss (geodesic + lambda_L2 L2)
+    lambda_L2: float = 5.0  # per metre of local-translation error
+    lambda_e: float = 1.0  # end-state BCE
+    lambda_c: float = 0.5  # confidence regulariser -lambda_c log c
+
+
+def _safe_norm(v: jax.Array) -> jax.Array:
+    """(..., 3) -> (...,) Euclidean norm with a finite gradient at 0 (1e-12 inside the root)."""
+    return jnp.sqrt(jnp.sum(v * v, axis=-1) + 1e-12)
+
+
+def geodesic_distance(ra: jax.Array, rb: jax.Array) -> jax.Array:
+    """(..., 3, 3) rotations -> (...,) angle of ra^T rb in radians, in [0, pi].
+
+    atan2 of the sine (from the skew part) and cosine (from the trace): accurate near 0 and pi, unlike
+    arccos of the trace, and with a finite gradient at the identity (the sine's norm has a floor).
+    """
+    rel = jnp.swapaxes(ra, -1, -2) @ rb
+    cos = (jnp.trace(rel, axis1=-2, axis2=-1) - 1.0) / 2.0
+    skew = (
+        jnp.stack(
+            [
+                rel[..., 2, 1] - rel[..., 1, 2],
+                rel[..., 0, 2] - rel[..., 2, 0],
+                rel[..., 1, 0] - rel[..., 0, 1],
+            ],
+            axis=-1,
+        )
+        / 2.0
+    )  # sin(theta) * axis
+    return jnp.arctan2(_safe_norm(skew), cos)
+
+
+def motion_prior_loss(prediction, targets, valid: jax.Array, cfg: LossConfig = LossConfig()):
+    """Eq. 6 averaged over valid actions -> (scalar loss, dict of scalar metrics).
+
+    ``prediction``: a :class:`mjx_iad.model.motion_prior.Prediction` (B, K actions). ``targets``: any
+    object with the engine's ``Interaction`` label fields ``local_rotation`` (B, K, 3, 3),
+    ``local_translation`` (B, K, 3), ``motion`` (B, K, 4, 4), ``mask`` (B, K, N) bool and
+    ``end_state`` (B, K) bool. ``valid`` (B, K) bool: actions that count.
+    """
+    weight = valid.astype(jnp.float32)
+    count = jnp.maximum(jnp.sum(weight), 1.0)
+
+    def mean(x):  # (B, K) -> () over valid actions
+        return jnp.sum(x * weight) / count
+
+    mask_target = targets.mask.astype(jnp.float32)
+    mask_bce = optax.sigmoid_binary_cross_entropy(prediction.mask_logits, mask_target).mean(axis=-1)  # (B, K)
+    geodesic = geodesic_distance(prediction.rotation, targets.local_rotation)
+    translation = _safe_norm(prediction.local_translation - targets.local_translation)
+    end_target = targets.end_state.astype(jnp.float32)
+    end_bce = optax.sigmoid_binary_cross_entropy(prediction.end_state_logit, end_target)
+    confidence = jax.nn.sigmoid(prediction.confidence_logit)
+    log_confidence = jax.nn.log_sigmoid(prediction.confidence_logit)
+    motion_loss = cfg.lambda_M * (geodesic + cfg.lambda_L2 * translation) + cfg.lambda_e * end_bce
+    per_action = mask_bce + confidence * motion_loss - cfg.lambda_c * log_confidence
+    loss = mean(per_action)
+
+    predicted = prediction.mask_logits > 0
+    truth = targets.mask.astype(bool)
+    intersection = jnp.sum(predicted & truth, axis=-1)
+    union = jnp.sum(predicted | truth, axis=-1)
+    iou = jnp.where(union > 0, intersection / jnp.maximum(union, 1), 1.0)
+    transform_se = jnp.mean((prediction.transform - targets.motion) ** 2, axis=(-2, -1))
+    end_correct = (prediction.end_state_logit > 0) == targets.end_state.astype(bool)
+    metrics = {
+        "loss": loss,
+        "mask_bce": mean(mask_bce),
+        "geodesic": mean(geodesic),  # radians
+        "translation_l2": mean(translation),  # metres: also the error of the moved contact point p + t_L
+        "end_state_bce": mean(end_bce),
+        "motion_loss": mean(motion_loss),
+        "confidence": mean(confidence),
+        "confidence_term": mean(-cfg.lambda_c * log_confidence),
+        "transform_mse": mean(transform_se),  # paper Table 2: mean squared error of the 4x4 entries
+        "mask_iou": mean(iou),
+        "end_state_accuracy": mean(end_correct.astype(jnp.float32)),
+        "valid_actions": jnp.sum(weight),
+    }
+    return loss, metrics

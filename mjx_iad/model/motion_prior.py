@@ -1,0 +1,103 @@
+"""The atomic action-conditioned motion prior Psi(S, a) -> (M_a, c_a, e_a, m_p) (paper, section 3.2).
+
+One backbone pass per state gives F (B, N, d); the K actions on a state read F at their contact point
+(``cloud_index``) and share it. Use the methods through ``model.apply``::
+
+    model = MotionPrior(MotionPriorConfig.small())
+    params = model.init(key, xyz, features, cloud_index, position, direction)
+    prediction = model.apply(params, xyz, features, cloud_index, position, direction)      # training
+    F = model.apply(params, xyz, features, method=MotionPrior.encode)                       # once per state
+    motion = model.apply(params, F, cloud_index, position, direction, method=MotionPrior.motion)
+    logits = model.apply(params, F, cloud_index, method=MotionPrior.mask)                   # per point p
+
+With ``train=True`` and ``shuffle_orders`` the serialization orders are shuffled: pass
+``rngs={"shuffle": key}``. Camera frame (OpenCV), metres; ``position`` is p, ``direction`` the unit u.
+"""
+
+from __future__ import annotations
+
+import math
+
+import flax.linen as nn
+import jax
+from flax import struct
+
+from mjx_iad.model import heads
+from mjx_iad.model.backbone import PointTransformer, gather_points
+from mjx_iad.model.config import MotionPriorConfig
+
+
+@struct.dataclass
+class Motion:
+    """Predicted motion of K actions per state."""
+
+    rotation: jax.Array  # (B, K, 3, 3) R_L = R
+    local_translation: jax.Array  # (B, K, 3) t_L: the displacement of p, metres
+    transform: jax.Array  # (B, K, 4, 4) T in the camera frame (Eq. 3)
+    confidence: jax.Array  # (B, K) c_a in (0, 1)
+    confidence_logit: jax.Array  # (B, K)
+    end_state_logit: jax.Array  # (B, K) e_a = sigmoid(logit)
+
+
+@struct.dataclass
+class Prediction(Motion):
+    """Motion plus the mask of the points moving with p."""
+
+    mask_logits: jax.Array = None  # (B, K, N)
+
+
+class MotionPrior(nn.Module):
+    config: MotionPriorConfig = MotionPriorConfig()
+
+    def setup(self):
+        cfg = self.config
+        self.backbone = PointTransformer(cfg.backbone)
+        self.motion_head = heads.MotionHead(
+            cfg.heads.motion_hidden, cfg.heads.confidence_init, cfg.backbone.dtype
+        )
+        self.mask_head = heads.MaskHead(cfg.heads.mask_hidden, cfg.backbone.dtype)
+
+    def encode(self, xyz: jax.Array, features: jax.Array, train: bool = False) -> jax.Array:
+        """(B, N, 3) camera-frame points, (B, N, 6) RGB + normal -> F (B, N, d) float32."""
+        return self.backbone(xyz, features, train)
+
+    def motion(
+        self, features: jax.Array, cloud_index: jax.Array, position: jax.Array, direction: jax.Array
+    ) -> Motion:
+        """F (B, N, d), cloud_index (B, K) int32 (the cloud point at p), p (B, K, 3), u (B, K, 3) -> Motion."""
+        out = self.motion_head(gather_points(features, cloud_index), direction)  # (B, K, 11)
+        rotation = heads.rotation_from_6d(out[..., 0:6])
+        translation = out[..., 6:9]
+        return Motion(
+            rotation=rotation,
+            local_translation=translation,
+            transform=heads.global_motion(rotation, translation, position),
+            confidence=jax.nn.sigmoid(out[..., 9]),
+            confidence_logit=out[..., 9],
+            end_state_logit=out[..., 10],
+        )
+
+    def mask(self, features: jax.Array, cloud_index: jax.Array) -> jax.Array:
+        """F (B, N, d), cloud_index (B, K) -> (B, K, N) logits of the points moving with p (not u-dependent)."""
+        return self.mask_head(features, gather_points(features, cloud_index))
+
+    def __call__(
+        self,
+        xyz: jax.Array,
+        features: jax.Array,
+        cloud_index: jax.Array,
+        position: jax.Array,
+        direction: jax.Array,
+        train: bool = False,
+    ) -> Prediction:
+        """One backbone pass per state, K actions per state: the training forward pass."""
+        features_ = self.encode(xyz, features, train)
+        motion = self.motion(features_, cloud_index, position, direction)
+        return Prediction(
+            **{k: getattr(motion, k) for k in Motion.__dataclass_fields__},
+            mask_logits=self.mask(features_, cloud_index),
+        )
+
+
+def count_parameters(params) -> int:
+    return sum(math.prod(x.shape) for x in jax.tree_util.tree_leaves(params))

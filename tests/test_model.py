@@ -1,0 +1,546 @@
+"""The motion prior network: rotations and Eq. 3 against scipy / analytic motions, serialization and grid
+structure against brute-force numpy, backbone permutation equivariance, the split mask head against the
+unsplit formula, Eq. 6 against a numpy + scipy re-implementation, finite gradients, shapes, sizes.
+
+One small-preset model (B = 2 states, K = 4 actions, N = 512 points) is compiled once per module.
+"""
+
+from __future__ import annotations
+
+import json
+from types import SimpleNamespace
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from converters.errors import InputError
+from mjx_iad.model import (
+    BackboneConfig,
+    LossConfig,
+    MotionPrior,
+    MotionPriorConfig,
+    count_parameters,
+    geodesic_distance,
+    global_motion,
+    grid,
+    local_motion,
+    motion_prior_loss,
+    rotation_from_6d,
+    serialization,
+)
+from mjx_iad.model.backbone import PointTransformer
+
+B, K, N = 2, 4, 512
+CONFIG = MotionPriorConfig.small()
+
+
+def gelu_tanh(x: np.ndarray) -> np.ndarray:
+    """flax.linen.gelu's default (tanh approximation), in numpy."""
+    return 0.5 * x * (1 + np.tanh(np.sqrt(2 / np.pi) * (x + 0.044715 * x**3)))
+
+
+def bce(logits: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    p = 1 / (1 + np.exp(-logits.astype(np.float64)))
+    return -(targets * np.log(p) + (1 - targets) * np.log(1 - p))
+
+
+def distinct_cell_cloud(rng: np.random.Generator, n: int, cell: float, extent: int = 12) -> np.ndarray:
+    """(n, 3) points ~5 m in front of the camera, each in its own cell of a grid of edge ``cell``.
+
+    Cells come in mirror pairs about the origin and the jitter (within 0.3 cells of the cell centres)
+    has zero mean, so the cloud's mean is exactly a cell corner: re-centring on it keeps every point
+    0.2 cells inside its cell.
+    """
+    flat = rng.choice(extent * (2 * extent) ** 2, size=n // 2, replace=False)
+    half = np.stack(np.unravel_index(flat, (extent, 2 * extent, 2 * extent)), axis=-1) - np.array(
+        [0, extent, extent]
+    )
+    cells = np.concatenate([half, -half - 1]).astype(np.float64)  # centres c + 0.5 and -(c + 0.5)
+    jitter = rng.uniform(-0.3, 0.3, size=cells.shape)
+    jitter -= jitter.mean(axis=0)
+    return ((cells + 0.5 + jitter) * cell + np.array([0.1, -0.2, 5.0])).astype(np.float32)
+
+
+def surface_cloud(rng: np.random.Generator, n: int) -> np.ndarray:
+    """(n, 3) points on three faces of a 1 m box about 5 m away (a partial view of a cabinet)."""
+    face = rng.integers(0, 3, n)
+    uv = rng.uniform(0, 1, size=(n, 2))
+    xyz = np.zeros((n, 3))
+    xyz[face == 0] = np.c_[uv[face == 0], np.zeros((face == 0).sum())]
+    xyz[face == 1] = np.c_[np.zeros((face == 1).sum()), uv[face == 1]]
+    xyz[face == 2] = np.c_[uv[face == 2, 0], np.zeros((face == 2).sum()), uv[face == 2, 1]]
+    return (xyz + np.array([-0.5, -0.5, 4.5])).astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def inputs():
+    """A batch of two clouds; cloud 1 is cloud 0 with its points permuted (and its actions re-indexed)."""
+    rng = np.random.default_rng(0)
+    xyz0 = distinct_cell_cloud(rng, N, CONFIG.backbone.grid_size)
+    feat0 = rng.uniform(0, 1, size=(N, 6)).astype(np.float32)
+    perm = rng.permutation(N)
+    xyz = np.stack([xyz0, xyz0[perm]])
+    feat = np.stack([feat0, feat0[perm]])
+    index0 = rng.choice(N, K, replace=False)
+    inverse = np.argsort(perm)
+    cloud_index = np.stack([index0, inverse[index0]]).astype(np.int32)  # the same points in both clouds
+    position = np.take_along_axis(xyz, cloud_index[..., None], axis=1)
+    u = rng.normal(size=(K, 3))
+    direction = np.stack([u, u]) / np.linalg.norm(u, axis=-1, keepdims=True)
+    return SimpleNamespace(
+        xyz=jnp.asarray(xyz),
+        features=jnp.asarray(feat),
+        cloud_index=jnp.asarray(cloud_index),
+        position=jnp.asarray(position, jnp.float32),
+        direction=jnp.asarray(direction, jnp.float32),
+        perm=perm,
+    )
+
+
+@pytest.fixture(scope="module")
+def model():
+    return MotionPrior(CONFIG)
+
+
+@pytest.fixture(scope="module")
+def params(model, inputs):
+    i = inputs
+    return jax.jit(model.init)(
+        jax.random.PRNGKey(0), i.xyz, i.features, i.cloud_index, i.position, i.direction
+    )
+
+
+@pytest.fixture(scope="module")
+def encoded(model, params, inputs):
+    """F (B, N, d) of the two clouds, eval mode."""
+    encode = jax.jit(lambda p, x, f: model.apply(p, x, f, method=MotionPrior.encode))
+    return encode(params, inputs.xyz, inputs.features)
+
+
+@pytest.fixture(scope="module")
+def run_heads(model):
+    """Jitted motion and mask heads on a given F (any K)."""
+
+    @jax.jit
+    def run(params, features, cloud_index, position, direction):
+        motion = model.apply(params, features, cloud_index, position, direction, method=MotionPrior.motion)
+        return motion, model.apply(params, features, cloud_index, method=MotionPrior.mask)
+
+    return run
+
+
+@pytest.fixture(scope="module")
+def prediction(params, inputs, encoded, run_heads):
+    """The training forward pass's outputs, as encode + heads (the same modules __call__ chains)."""
+    motion, mask_logits = run_heads(params, encoded, inputs.cloud_index, inputs.position, inputs.direction)
+    return SimpleNamespace(**vars(motion), mask_logits=mask_logits)
+
+
+@pytest.fixture(scope="module")
+def targets(inputs):
+    """Identity motions (static points) for half the actions, hinge rotations for the rest."""
+    rng = np.random.default_rng(1)
+    rot = (
+        Rotation.from_rotvec(rng.normal(size=(B, K, 3)).reshape(-1, 3) * 0.3).as_matrix().reshape(B, K, 3, 3)
+    )
+    rot[:, : K // 2] = np.eye(3)
+    local_t = rng.normal(size=(B, K, 3)) * 0.05
+    local_t[:, : K // 2] = 0
+    motion = np.asarray(global_motion(jnp.asarray(rot), jnp.asarray(local_t), inputs.position))
+    return SimpleNamespace(
+        local_rotation=jnp.asarray(rot, jnp.float32),
+        local_translation=jnp.asarray(local_t, jnp.float32),
+        motion=jnp.asarray(motion),
+        mask=jnp.asarray(rng.uniform(size=(B, K, N)) < 0.3),
+        end_state=jnp.asarray(rng.uniform(size=(B, K)) < 0.5),
+    )
+
+
+@pytest.fixture(scope="module")
+def loss_and_grad(model, inputs, targets):
+    """Jitted training loss and gradient (train=True: orders shuffled with the given key)."""
+    i = inputs
+    valid = jnp.ones((B, K), bool)
+
+    @jax.jit
+    def run(params, key):
+        def loss(p):
+            pred = model.apply(
+                p,
+                i.xyz,
+                i.features,
+                i.cloud_index,
+                i.position,
+                i.direction,
+                train=True,
+                rngs={"shuffle": key},
+            )
+            return motion_prior_loss(pred, targets, valid)
+
+        return jax.value_and_grad(loss, has_aux=True)(params)
+
+    return run
+
+
+# ---------------------------------------------------------------- rotations, Eq. 3
+
+
+def test_rotation_from_6d_is_gram_schmidt_as_scipy():
+    rng = np.random.default_rng(2)
+    x = rng.normal(size=(64, 6))
+    r = np.asarray(rotation_from_6d(jnp.asarray(x)), np.float64)
+    np.testing.assert_allclose(np.swapaxes(r, -1, -2) @ r, np.broadcast_to(np.eye(3), r.shape), atol=1e-5)
+    np.testing.assert_allclose(np.linalg.det(r), 1.0, atol=1e-5)
+    a1, a2 = x[:, :3], x[:, 3:]
+    b1 = a1 / np.linalg.norm(a1, axis=1, keepdims=True)
+    b2 = a2 - np.sum(b1 * a2, axis=1, keepdims=True) * b1
+    b2 /= np.linalg.norm(b2, axis=1, keepdims=True)
+    expected = Rotation.from_matrix(np.stack([b1, b2, np.cross(b1, b2)], axis=-1)).as_matrix()
+    np.testing.assert_allclose(r, expected, atol=1e-5)
+    # The same formula on numpy arrays (xp=np) gives the same result.
+    np.testing.assert_allclose(rotation_from_6d(x, xp=np), expected, atol=1e-12)
+
+
+def test_geodesic_distance_matches_scipy_including_near_0_and_pi():
+    rng = np.random.default_rng(3)
+    ra = Rotation.random(200, random_state=4)
+    angles = np.concatenate([rng.uniform(0, np.pi, 190), [0.0, 1e-3, 1e-2, np.pi - 1e-2, np.pi - 1e-3] * 2])
+    axes = rng.normal(size=(200, 3))
+    rb = ra * Rotation.from_rotvec(axes / np.linalg.norm(axes, axis=1, keepdims=True) * angles[:, None])
+    got = np.asarray(geodesic_distance(jnp.asarray(ra.as_matrix()), jnp.asarray(rb.as_matrix())))
+    np.testing.assert_allclose(got, (ra.inv() * rb).magnitude(), atol=2e-6)
+
+
+def test_eq3_round_trip_on_hinge_and_slide_motions():
+    """T from a rotation about an off-origin hinge plus a slide; t_L is p's displacement; Eq. 3 gives T back."""
+    rng = np.random.default_rng(5)
+    rot = Rotation.random(32, random_state=6).as_matrix()
+    pivot = rng.normal(size=(32, 3)) + np.array([0, 0, 5.0])
+    slide = rng.normal(size=(32, 3)) * 0.1
+    t = pivot - np.einsum("nij,nj->ni", rot, pivot) + slide  # rotate about the pivot, then slide
+    motion = np.tile(np.eye(4), (32, 1, 1))
+    motion[:, :3, :3], motion[:, :3, 3] = rot, t
+    p = rng.normal(size=(32, 3)) + np.array([0, 0, 5.0])
+    r_local, t_local = local_motion(jnp.asarray(motion), jnp.asarray(p))
+    moved = np.einsum("nij,nj->ni", rot, p) + t
+    np.testing.assert_allclose(t_local, moved - p, atol=1e-5)
+    np.testing.assert_allclose(r_local, rot, atol=1e-6)
+    np.testing.assert_allclose(global_motion(r_local, t_local, jnp.asarray(p)), motion, atol=1e-5)
+    np.testing.assert_allclose(global_motion(rot, moved - p, p, xp=np), motion, atol=1e-12)
+
+
+def test_model_transform_is_eq3_of_its_local_motion(prediction, inputs):
+    """The predicted T maps p to p + t_L and rotates by R_L (checked in numpy, float64)."""
+    T = np.asarray(prediction.transform, np.float64)
+    p = np.asarray(inputs.position, np.float64)
+    r = np.asarray(prediction.rotation, np.float64)
+    moved = np.einsum("bkij,bkj->bki", T[..., :3, :3], p) + T[..., :3, 3]
+    np.testing.assert_allclose(moved, p + np.asarray(prediction.local_translation), atol=1e-4)
+    np.testing.assert_allclose(T[..., :3, :3], r, atol=1e-6)
+    np.testing.assert_allclose(T[..., 3, :], np.broadcast_to([0, 0, 0, 1.0], T[..., 3, :].shape))
+
+
+# ---------------------------------------------------------------- serialization and grid
+
+
+def _interleave_reference(g: np.ndarray, depth: int) -> np.ndarray:
+    code = np.zeros(len(g), np.int64)
+    for bit in range(depth):
+        for axis in range(3):
+            code |= ((g[:, axis] >> bit) & 1).astype(np.int64) << (3 * bit + 2 - axis)
+    return code
+
+
+def test_z_order_is_bit_interleaving_and_fits_30_bits():
+    rng = np.random.default_rng(7)
+    g = rng.integers(0, 1024, size=(1000, 3)).astype(np.int32)
+    np.testing.assert_array_equal(
+        np.asarray(serialization.encode(jnp.asarray(g), "z")), _interleave_reference(g, 10)
+    )
+    np.testing.assert_array_equal(
+        np.asarray(serialization.encode(jnp.asarray(g), "z-trans")),
+        _interleave_reference(g[:, [1, 0, 2]], 10),
+    )
+    corner = jnp.full((1, 3), 1023, jnp.int32)
+    for order in serialization.ORDERS:
+        code = serialization.encode(corner, order)
+        assert code.dtype == jnp.uint32 and int(code[0]) < 2**30
+
+
+@pytest.mark.parametrize("order", serialization.ORDERS)
+def test_codes_are_a_bijection_of_the_cube_and_hilbert_steps_are_face_adjacent(order):
+    depth = 4
+    cube = (
+        np.stack(np.meshgrid(*[np.arange(2**depth)] * 3, indexing="ij"), axis=-1)
+        .reshape(-1, 3)
+        .astype(np.int32)
+    )
+    codes = np.asarray(serialization.encode(jnp.asarray(cube), order, depth))
+    np.testing.assert_array_equal(np.sort(codes), np.arange(len(cube)))  # unique codes for distinct cells
+    if order.startswith("hilbert"):
+        steps = np.abs(np.diff(cube[np.argsort(codes)], axis=0)).sum(axis=1)
+        assert np.all(steps == 1)
+
+
+def test_codes_are_unique_for_distinct_cells_at_full_depth():
+    rng = np.random.default_rng(8)
+    g = np.unique(rng.integers(0, 1024, size=(5000, 3)), axis=0).astype(np.int32)
+    for order in serialization.ORDERS:
+        assert len(np.unique(np.asarray(serialization.encode(jnp.asarray(g), order)))) == len(g)
+
+
+def test_serialize_gives_permutations_with_inverses_stable_ties_and_close_neighbours():
+    rng = np.random.default_rng(9)
+    xyz = surface_cloud(rng, 2048)
+    xyz[1000:1100] = xyz[900:1000]  # duplicated points (the engine repeats points): ties
+    order, inverse = jax.jit(lambda p: serialization.serialize(p, 0.02))(jnp.asarray(xyz))
+    order, inverse = np.asarray(order), np.asarray(inverse)
+    assert order.shape == (4, 2048) and order.dtype == np.int32
+    random_gap = np.linalg.norm(np.diff(xyz[rng.permutation(2048)], axis=0), axis=1).mean()
+    cells = np.asarray(serialization.grid_coordinates(jnp.asarray(xyz), 0.02))
+    for o in range(4):
+        np.testing.assert_array_equal(np.sort(order[o]), np.arange(2048))
+        np.testing.assert_array_equal(inverse[o][order[o]], np.arange(2048))
+        gap = np.linalg.norm(np.diff(xyz[order[o]], axis=0), axis=1).mean()
+        assert gap < 0.1 * random_gap, (serialization.ORDERS[o], gap, random_gap)
+        # Ties (same cell) keep their input order.
+        codes = np.asarray(serialization.encode(jnp.asarray(cells), serialization.ORDERS[o]))[order[o]]
+        same = codes[1:] == codes[:-1]
+        assert same.sum() >= 100 and np.all(order[o][1:][same] > order[o][:-1][same])
+    # Translation invariance: codes are taken around the cloud's mean.
+    shifted, _ = serialization.serialize(jnp.asarray(xyz + np.array([0.3, -1.1, 2.0], np.float32)), 0.02)
+    assert np.mean(np.asarray(shifted) == order) > 0.99
+
+
+def test_neighbourhood_and_cell_means_match_brute_force():
+    rng = np.random.default_rng(10)
+    cells = rng.integers(500, 512, size=(400, 3)).astype(np.int32)  # 1728 cells: many shared, many empty
+    nb = jax.jit(lambda g: grid.neighbourhood(g, 10))(jnp.asarray(cells))
+    cell, neighbours, valid = np.asarray(nb.cell), np.asarray(nb.neighbours), np.asarray(nb.valid)
+    keys = {tuple(c) for c in cells}
+    cell_of = {}
+    for c, i in zip(map(tuple, cells), cell, strict=True):
+        assert cell_of.setdefault(c, i) == i  # one id per cell
+    assert sorted(cell_of.values()) == list(range(len(keys)))
+    coordinates_of = {i: c for c, i in cell_of.items()}
+    for p in range(len(cells)):
+        for k, offset in enumerate(grid.STENCIL):
+            target = tuple(cells[p] + offset)
+            assert valid[p, k] == (target in keys)
+            if valid[p, k]:
+                assert coordinates_of[neighbours[p, k]] == target
+    feats = rng.normal(size=(400, 5)).astype(np.float32)
+    mean = np.asarray(grid.cell_mean(jnp.asarray(feats), nb))
+    for c, i in cell_of.items():
+        members = np.all(cells == np.array(c), axis=1)
+        np.testing.assert_allclose(mean[i], feats[members].mean(axis=0), atol=1e-5)
+
+
+def test_pooling_runs_follow_the_z_order_and_keep_the_mean():
+    rng = np.random.default_rng(11)
+    xyz = surface_cloud(rng, 1024)
+    pool = grid.pooling_runs(jnp.asarray(xyz), 0.05, 4, 10)
+    order, parent, coarse = np.asarray(pool.order), np.asarray(pool.parent), np.asarray(pool.xyz)
+    np.testing.assert_array_equal(np.sort(order), np.arange(1024))
+    np.testing.assert_array_equal(parent[order], np.arange(1024) // 4)
+    for j in range(256):
+        np.testing.assert_allclose(coarse[j], xyz[parent == j].mean(axis=0), atol=1e-5)
+    np.testing.assert_allclose(coarse.mean(axis=0), xyz.mean(axis=0), atol=1e-5)
+    # Runs are compact: their spread is far below that of random groups of 4.
+    spread = np.linalg.norm(xyz - coarse[parent], axis=1).mean()
+    random_groups = xyz[rng.permutation(1024)].reshape(256, 4, 3)
+    assert spread < 0.2 * np.linalg.norm(random_groups - random_groups.mean(1, keepdims=True), axis=2).mean()
+
+
+# ---------------------------------------------------------------- backbone, heads
+
+
+def test_backbone_is_equivariant_to_point_permutations(inputs, encoded):
+    """Cloud 1 is cloud 0 permuted: in eval mode F_1 = F_0[perm] (distinct cells at the finest level)."""
+    cells = np.asarray(serialization.grid_coordinates(inputs.xyz[0], CONFIG.backbone.grid_size))
+    assert len(np.unique(cells, axis=0)) == N
+    features = np.asarray(encoded)
+    assert features.shape == (B, N, CONFIG.backbone.out_channels) and features.dtype == np.float32
+    assert np.abs(features[0]).mean() > 0.1  # not trivially equivariant (zeros)
+    np.testing.assert_allclose(features[1], features[0][inputs.perm], atol=1e-4)
+
+
+def test_prediction_shapes_dtypes_and_ranges(model, params, inputs, prediction):
+    i = inputs
+    shapes = jax.eval_shape(model.apply, params, i.xyz, i.features, i.cloud_index, i.position, i.direction)
+    expected = {
+        "rotation": (B, K, 3, 3),
+        "local_translation": (B, K, 3),
+        "transform": (B, K, 4, 4),
+        "confidence": (B, K),
+        "confidence_logit": (B, K),
+        "end_state_logit": (B, K),
+        "mask_logits": (B, K, N),
+    }
+    for name, shape in expected.items():
+        assert getattr(shapes, name).shape == shape and getattr(shapes, name).dtype == jnp.float32, name
+        assert np.all(np.isfinite(np.asarray(getattr(prediction, name)))), name
+    c = np.asarray(prediction.confidence)
+    assert np.all((c > 0) & (c < 1))
+    # The same actions on the permuted cloud give the same predictions (equivariance through the heads).
+    np.testing.assert_allclose(prediction.transform[1], prediction.transform[0], atol=1e-4)
+    np.testing.assert_allclose(
+        prediction.mask_logits[1], prediction.mask_logits[0][:, inputs.perm], atol=1e-4
+    )
+
+
+def test_split_mask_head_equals_the_unsplit_formula(params, inputs, encoded, prediction):
+    head = jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64), params["params"]["mask_head"])
+    F = np.asarray(encoded, np.float64)
+    Fp = np.take_along_axis(F, np.asarray(inputs.cloud_index)[..., None], axis=1)  # (B, K, d)
+    joint = np.concatenate(
+        [
+            np.broadcast_to(F[:, None], (B, K, N, F.shape[-1])),
+            np.broadcast_to(Fp[:, :, None], (B, K, N, F.shape[-1])),
+        ],
+        axis=-1,
+    )
+    kernel = np.concatenate([head["point_proj"]["kernel"], head["action_proj"]["kernel"]], axis=0)
+    h = gelu_tanh(joint @ kernel + head["point_proj"]["bias"])
+    for i in range(len(CONFIG.heads.mask_hidden) - 1):
+        h = gelu_tanh(h @ head[f"layers_{i}"]["kernel"] + head[f"layers_{i}"]["bias"])
+    expected = (h @ head["out"]["kernel"] + head["out"]["bias"])[..., 0]
+    np.testing.assert_allclose(np.asarray(prediction.mask_logits), expected, atol=1e-4)
+
+
+def test_motion_and_mask_run_on_any_number_of_actions(params, inputs, encoded, run_heads, prediction):
+    """The AD loop scores many (p, u) per state with one F: K differs from training's, results agree."""
+    index = jnp.tile(inputs.cloud_index, (1, 3))  # K = 12
+    position = jnp.take_along_axis(inputs.xyz, index[..., None], axis=1)
+    motion, mask_logits = run_heads(params, encoded, index, position, jnp.tile(inputs.direction, (1, 3, 1)))
+    assert motion.transform.shape == (B, 3 * K, 4, 4) and mask_logits.shape == (B, 3 * K, N)
+    np.testing.assert_allclose(motion.transform[:, 2 * K :], prediction.transform, atol=1e-5)
+    np.testing.assert_allclose(mask_logits[:, K : 2 * K], prediction.mask_logits, atol=1e-5)
+
+
+# ---------------------------------------------------------------- loss, gradients
+
+
+def test_loss_matches_a_numpy_scipy_reimplementation_of_eq6(targets, inputs):
+    rng = np.random.default_rng(12)
+    rot6 = rng.normal(size=(B, K, 6))
+    rot = np.asarray(rotation_from_6d(jnp.asarray(rot6)), np.float64)
+    local_t = rng.normal(size=(B, K, 3)) * 0.05
+    pred = SimpleNamespace(
+        rotation=jnp.asarray(rot, jnp.float32),
+        local_translation=jnp.asarray(local_t, jnp.float32),
+        transform=global_motion(
+            jnp.asarray(rot, jnp.float32), jnp.asarray(local_t, jnp.float32), inputs.position
+        ),
+        confidence_logit=jnp.asarray(rng.normal(size=(B, K)), jnp.float32),
+        end_state_logit=jnp.asarray(rng.normal(size=(B, K)), jnp.float32),
+        mask_logits=jnp.asarray(rng.normal(size=(B, K, N)) * 3, jnp.float32),
+    )
+    valid = np.array([[True, False, True, True], [True, True, False, True]])
+    cfg = LossConfig(lambda_M=1.3, lambda_L2=4.0, lambda_e=0.7, lambda_c=0.4)
+    loss, metrics = motion_prior_loss(pred, targets, jnp.asarray(valid), cfg)
+
+    t = jax.tree_util.tree_map(np.asarray, vars(targets))
+    geo = (
+        (
+            Rotation.from_matrix(rot.reshape(-1, 3, 3)).inv()
+            * Rotation.from_matrix(t["local_rotation"].reshape(-1, 3, 3).astype(np.float64))
+        )
+        .magnitude()
+        .reshape(B, K)
+    )
+    l2 = np.linalg.norm(local_t - t["local_translation"], axis=-1)
+    end = bce(np.asarray(pred.end_state_logit), t["end_state"])
+    c = 1 / (1 + np.exp(-np.asarray(pred.confidence_logit, np.float64)))
+    mask = bce(np.asarray(pred.mask_logits), t["mask"]).mean(-1)
+    per_action = (
+        mask + c * (cfg.lambda_M * (geo + cfg.lambda_L2 * l2) + cfg.lambda_e * end) - cfg.lambda_c * np.log(c)
+    )
+    np.testing.assert_allclose(float(loss), per_action[valid].mean(), rtol=1e-4)
+    np.testing.assert_allclose(float(metrics["geodesic"]), geo[valid].mean(), rtol=1e-4)
+    mse = ((np.asarray(pred.transform) - t["motion"]) ** 2).mean(axis=(-2, -1))
+    np.testing.assert_allclose(float(metrics["transform_mse"]), mse[valid].mean(), rtol=1e-4)
+    predicted = np.asarray(pred.mask_logits) > 0
+    iou = (predicted & t["mask"]).sum(-1) / (predicted | t["mask"]).sum(-1)
+    np.testing.assert_allclose(float(metrics["mask_iou"]), iou[valid].mean(), rtol=1e-5)
+    accuracy = ((np.asarray(pred.end_state_logit) > 0) == t["end_state"])[valid].mean()
+    np.testing.assert_allclose(float(metrics["end_state_accuracy"]), accuracy, rtol=1e-6)
+
+
+def test_gradients_are_finite_at_identity_rotations():
+    """Exactly at R = R_bar (static points) and t_L = t_L_bar: no NaN through atan2 or the norms."""
+    eye = jnp.broadcast_to(jnp.eye(3), (1, 2, 3, 3))
+    six = jnp.array([[[1.0, 0, 0, 0, 1, 0], [2.0, 0, 0, 0, 3, 0]]])
+
+    def loss(six, translation):
+        rotation = rotation_from_6d(six)
+        pred = SimpleNamespace(
+            rotation=rotation,
+            local_translation=translation,
+            transform=global_motion(rotation, translation, jnp.ones((1, 2, 3))),
+            confidence_logit=jnp.zeros((1, 2)),
+            end_state_logit=jnp.zeros((1, 2)),
+            mask_logits=jnp.zeros((1, 2, 8)),
+        )
+        tgt = SimpleNamespace(
+            local_rotation=eye,
+            local_translation=jnp.zeros((1, 2, 3)),
+            motion=jnp.broadcast_to(jnp.eye(4), (1, 2, 4, 4)),
+            mask=jnp.zeros((1, 2, 8), bool),
+            end_state=jnp.zeros((1, 2), bool),
+        )
+        return motion_prior_loss(pred, tgt, jnp.ones((1, 2), bool))[0]
+
+    grads = jax.grad(loss, argnums=(0, 1))(six, jnp.zeros((1, 2, 3)))
+    assert all(np.all(np.isfinite(np.asarray(g))) for g in grads)
+    assert np.all(np.isfinite(np.asarray(jax.grad(lambda r: geodesic_distance(r, jnp.eye(3)))(jnp.eye(3)))))
+
+
+def test_training_gradients_are_finite_and_orders_shuffle_per_key(loss_and_grad, params):
+    (loss_a, metrics), grads = loss_and_grad(params, jax.random.PRNGKey(1))
+    assert np.isfinite(float(loss_a)) and float(metrics["valid_actions"]) == B * K
+    leaves = jax.tree_util.tree_leaves(grads)
+    assert all(np.all(np.isfinite(np.asarray(g))) for g in leaves)
+    assert sum(float(jnp.abs(g).sum()) for g in leaves) > 0
+    (loss_again, _), _ = loss_and_grad(params, jax.random.PRNGKey(1))
+    assert float(loss_again) == float(loss_a)  # deterministic for one key
+    losses = {float(loss_and_grad(params, jax.random.PRNGKey(k))[0][0]) for k in range(2, 6)}
+    assert len(losses | {float(loss_a)}) > 1  # another key shuffles the orders: another forward pass
+
+
+# ---------------------------------------------------------------- configuration
+
+
+def test_config_json_round_trip_and_clear_errors():
+    for cfg in (MotionPriorConfig(), MotionPriorConfig.small(), MotionPriorConfig.base()):
+        assert MotionPriorConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+    with pytest.raises(InputError, match="unknown keys"):
+        MotionPriorConfig.from_dict({"backbone": {"channels": 3}})
+    with pytest.raises(InputError, match="divisible"):
+        BackboneConfig(encoder_heads=(3, 4, 8, 16))
+    with pytest.raises(InputError, match="cuDNN"):
+        BackboneConfig(attention="cudnn")
+    with pytest.raises(InputError, match="multiple of 16"):
+        jax.eval_shape(
+            lambda x, f: PointTransformer(CONFIG.backbone).init(jax.random.PRNGKey(0), x, f),
+            jax.ShapeDtypeStruct((1, 500, 3), jnp.float32),
+            jax.ShapeDtypeStruct((1, 500, 6), jnp.float32),
+        )
+
+
+def test_parameter_counts_of_the_presets():
+    """base() fits the 16 MiB checkpoint budget in float32; small() is a few hundred K parameters."""
+
+    def count(cfg: MotionPriorConfig, n: int) -> int:
+        x = jax.ShapeDtypeStruct((1, n, 3), jnp.float32)
+        f = jax.ShapeDtypeStruct((1, n, 6), jnp.float32)
+        i = jax.ShapeDtypeStruct((1, 2), jnp.int32)
+        u = jax.ShapeDtypeStruct((1, 2, 3), jnp.float32)
+        return count_parameters(jax.eval_shape(MotionPrior(cfg).init, jax.random.PRNGKey(0), x, f, i, u, u))
+
+    small, base = count(MotionPriorConfig.small(), 512), count(MotionPriorConfig.base(), 4096)
+    assert 1e5 < small < 1e6
+    assert 1e6 < base and 4 * base <= 16 * 2**20
