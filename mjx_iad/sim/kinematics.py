@@ -1,10 +1,11 @@
-"""Forward kinematics of one part's joint chain in pure JAX, with MuJoCo's semantics.
+"""Forward kinematics and joint-space inertia of one part's joint chain in pure JAX, with MuJoCo's semantics.
 
 MuJoCo applies a body's joints in order, each in the frame already moved by the previous ones:
 a hinge rotates the body about ``axis`` through ``anchor`` (both given in the body frame), a slide
 translates it along ``axis``. ``frame0`` is the body frame at zero joint values. This matches
 ``mj_kinematics`` on the template (tests compare them), and lets the engine compute contact points,
-their velocities and the rigid motion of a part without another MJX call.
+their velocities, Jacobians, the part's mass matrix and its rigid motion without another MJX call.
+Frames: world; metres, radians, kilograms.
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 from flax import struct
 
-from mjx_iad import geometry as G
+from mjx_iad import geometry
 
 
 @struct.dataclass
@@ -23,13 +24,13 @@ class ChainPose:
     axes: jnp.ndarray  # (S, 3) world axis of each slot
 
     def transform(self) -> jnp.ndarray:
-        return G.make_transform(self.rot, self.pos)
+        return geometry.make_transform(self.rot, self.pos)
 
 
 def chain_pose(frame_pos, frame_quat, slot_pos, slot_axis, q, kinds: tuple[int, ...]) -> ChainPose:
     """Pose of a part body for slot values ``q`` (S,); ``kinds`` is static (0 hinge, 1 slide)."""
     pos = frame_pos
-    rot = G.quat_to_mat(frame_quat)
+    rot = geometry.quat_to_mat(frame_quat)
     anchors, axes = [], []
     for s, kind in enumerate(kinds):
         axis_w = rot @ slot_axis[s]
@@ -37,7 +38,7 @@ def chain_pose(frame_pos, frame_quat, slot_pos, slot_axis, q, kinds: tuple[int, 
         anchors.append(anchor_w)
         axes.append(axis_w)
         if kind == 0:
-            r = G.axis_angle_to_mat(axis_w, q[s])
+            r = geometry.axis_angle_to_mat(axis_w, q[s])
             pos = anchor_w + r @ (pos - anchor_w)
             rot = r @ rot
         else:
@@ -45,12 +46,40 @@ def chain_pose(frame_pos, frame_quat, slot_pos, slot_axis, q, kinds: tuple[int, 
     return ChainPose(pos, rot, jnp.stack(anchors), jnp.stack(axes))
 
 
-def point_velocity(pose: ChainPose, point: jnp.ndarray, qvel: jnp.ndarray, kinds: tuple[int, ...]) -> jnp.ndarray:
+def point_jacobian(pose: ChainPose, point: jnp.ndarray, kinds: tuple[int, ...]) -> jnp.ndarray:
+    """(3, S) translational Jacobian of a world point fixed to the part (MuJoCo's ``mj_jac`` columns)."""
+    cols = [
+        jnp.cross(pose.axes[s], point - pose.anchors[s]) if kind == 0 else pose.axes[s]
+        for s, kind in enumerate(kinds)
+    ]
+    return jnp.stack(cols, axis=-1)
+
+
+def rotation_jacobian(pose: ChainPose, kinds: tuple[int, ...]) -> jnp.ndarray:
+    """(3, S) rotational Jacobian (world angular velocity per slot velocity): hinge axes, slides 0."""
+    cols = [pose.axes[s] if kind == 0 else jnp.zeros(3) for s, kind in enumerate(kinds)]
+    return jnp.stack(cols, axis=-1)
+
+
+def point_velocity(
+    pose: ChainPose, point: jnp.ndarray, qvel: jnp.ndarray, kinds: tuple[int, ...]
+) -> jnp.ndarray:
     """(3,) world velocity of a point fixed to the part, for slot velocities ``qvel`` (S,)."""
-    v = jnp.zeros(3)
-    for s, kind in enumerate(kinds):
-        if kind == 0:
-            v = v + jnp.cross(pose.axes[s], point - pose.anchors[s]) * qvel[s]
-        else:
-            v = v + pose.axes[s] * qvel[s]
-    return v
+    return point_jacobian(pose, point, kinds) @ qvel
+
+
+def mass_matrix(
+    pose: ChainPose, mass, com, inertia_quat, inertia, armature, kinds: tuple[int, ...]
+) -> jnp.ndarray:
+    """(S, S) joint-space inertia of the rigid part, MuJoCo's ``qM`` of the template.
+
+    ``mass`` kg; ``com`` (3,) and ``inertia_quat`` (4,) the inertial frame in the body frame;
+    ``inertia`` (3,) principal moments about the COM, kg m^2; ``armature`` (S,) added on the
+    diagonal. M = m Jc^T Jc + Jr^T I_world Jr + diag(armature), Jc the Jacobian of the COM.
+    """
+    com_w = pose.pos + pose.rot @ com
+    axes_i = pose.rot @ geometry.quat_to_mat(inertia_quat)  # (3, 3) principal axes, world
+    inertia_w = (axes_i * inertia) @ axes_i.T  # (3, 3)
+    jac_c = point_jacobian(pose, com_w, kinds)  # (3, S)
+    jac_r = rotation_jacobian(pose, kinds)  # (3, S)
+    return mass * jac_c.T @ jac_c + jac_r.T @ inertia_w @ jac_r + jnp.diag(armature)
