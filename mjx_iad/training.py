@@ -26,6 +26,7 @@ import dataclasses
 import json
 import math
 import signal
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -519,6 +520,20 @@ def load_config(out: Path) -> TrainConfig:
     return TrainConfig.from_dict(json.loads(path.read_text())["train"])
 
 
+def _commit() -> str | None:
+    """The source commit: $MJX_IAD_COMMIT (set where the tree travels without .git), else git's HEAD."""
+    import os
+    import subprocess
+
+    if os.environ.get("MJX_IAD_COMMIT"):
+        return os.environ["MJX_IAD_COMMIT"]
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
+                              cwd=Path(__file__).parent).stdout.strip() or None
+    except (OSError, subprocess.CalledProcessError):
+        return None
+
+
 def train(cfg: TrainConfig, resume: bool = False, log=print, progress: bool = True) -> dict:
     """Run (or resume) training into ``cfg.out``; returns the final summary (also ``OUT/summary.json``)."""
     import orbax.checkpoint as ocp
@@ -648,8 +663,11 @@ def train(cfg: TrainConfig, resume: bool = False, log=print, progress: bool = Tr
         last_val = validate(start)
     final = int(state.step)
     bundle = model_checkpoint.export(state.params, cfg.model, engine.cfg, out / "motion_prior", card={
-        "steps": final, "pairs_seen": final * pairs, "train_config": cfg.to_dict(), "validation": last_val,
-        "params": int(n_params), "platform": jax.devices()[0].platform, "devices": n_dev})
+        "command": " ".join(["python", *sys.argv]) if sys.argv and sys.argv[0].endswith("train.py") else None,
+        "card": getattr(jax.devices()[0], "device_kind", jax.devices()[0].platform), "devices": n_dev,
+        "platform": jax.devices()[0].platform, "steps": final, "pairs_seen": final * pairs,
+        "wall_s": time.perf_counter() - t_start, "commit": _commit(), "validation": last_val,
+        "params": int(n_params), "train_config": cfg.to_dict()})
     summary.update(step=final, pairs_seen=final * pairs, validation=last_val, stopped_by=stopped_by,
                    wall_s=time.perf_counter() - t_start, bundle=str(bundle))
     (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float) + "\n")
