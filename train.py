@@ -24,42 +24,84 @@ import sys
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--preset", choices=["cpu", "gpu"], default=None,
-                    help="cpu: small model, 512 points, 8 states x 8 actions, 300 steps; gpu: full model, 4096 "
-                    "points, 64 x 16, 20000 steps (default: gpu if JAX sees a GPU, else cpu)")
+    ap.add_argument(
+        "--preset",
+        choices=["cpu", "gpu"],
+        default=None,
+        help="cpu: small model, 512 points, 8 states x 8 actions, 300 steps; gpu: full model, 4096 "
+        "points, 64 x 16, 20000 steps (default: gpu if JAX sees a GPU, else cpu)",
+    )
     ap.add_argument("--out", default=None, help="run folder (default runs/train-PRESET)")
-    ap.add_argument("--resume", action="store_true",
-                    help="continue the run in --out from its last checkpoint up to --steps (its config.json wins "
-                    "over the other flags except --steps)")
+    ap.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the run in --out from its last checkpoint up to --steps (its config.json wins "
+        "over the other flags except --steps)",
+    )
     ap.add_argument("--steps", type=int, default=None, help="total optimiser steps of the run")
     ap.add_argument("--checkpoint-every", type=int, default=None, help="steps between orbax checkpoints")
-    ap.add_argument("--log-every", type=int, default=None, help="steps between metrics.csv rows (cpu preset: 1)")
+    ap.add_argument(
+        "--log-every", type=int, default=None, help="steps between metrics.csv rows (cpu preset: 1)"
+    )
     ap.add_argument("--validate-every", type=int, default=None, help="steps between validation passes")
-    ap.add_argument("--states", type=int, default=None, help="observed states per step (B), across all devices")
-    ap.add_argument("--actions-per-state", type=int, default=None,
-                    help="actions per state (K): one backbone pass serves K action-motion pairs")
+    ap.add_argument(
+        "--states", type=int, default=None, help="observed states per step (B), across all devices"
+    )
+    ap.add_argument(
+        "--actions-per-state",
+        type=int,
+        default=None,
+        help="actions per state (K): one backbone pass serves K action-motion pairs",
+    )
     ap.add_argument("--points", type=int, default=None, help="points per cloud (N)")
     ap.add_argument("--lr", type=float, default=None, help="peak learning rate (AdamW)")
     ap.add_argument("--warmup", type=int, default=None, help="linear warm-up steps")
-    ap.add_argument("--schedule", choices=["cosine", "constant"], default=None,
-                    help="learning-rate schedule after the warm-up")
-    ap.add_argument("--seed", type=int, default=None, help="seed of objects, initialisation and the data stream")
-    ap.add_argument("--model", choices=["small", "base"], default=None,
-                    help="model size preset (default: small for --preset cpu, base for gpu)")
-    ap.add_argument("--objects", default=None,
-                    help="folder of PartNet-Mobility-style object folders to train on (converted once, cached in "
-                    "--out); default: procedural objects of the 11 training categories")
+    ap.add_argument(
+        "--schedule",
+        choices=["cosine", "constant"],
+        default=None,
+        help="learning-rate schedule after the warm-up",
+    )
+    ap.add_argument(
+        "--seed", type=int, default=None, help="seed of objects, initialisation and the data stream"
+    )
+    ap.add_argument(
+        "--model",
+        choices=["small", "base"],
+        default=None,
+        help="model size preset (default: small for --preset cpu, base for gpu)",
+    )
+    ap.add_argument(
+        "--objects",
+        default=None,
+        help="folder of PartNet-Mobility-style object folders to train on (converted once, cached in "
+        "--out); default: procedural objects of the 11 training categories",
+    )
     ap.add_argument("--num-objects", type=int, default=None, help="how many procedural training objects")
-    ap.add_argument("--cache", default=None, help="folder caching generated/converted objects (default: --out)")
-    ap.add_argument("--all-categories", action="store_true",
-                    help="allow --objects of the 10 test categories (they are refused otherwise)")
-    ap.add_argument("--online-after", type=int, default=None,
-                    help="warm-up steps before 30%% of each state's actions are chosen by the model's movability")
-    ap.add_argument("--online-fraction", type=float, default=None, help="share of online actions (paper: 0.3)")
+    ap.add_argument(
+        "--cache", default=None, help="folder caching generated/converted objects (default: --out)"
+    )
+    ap.add_argument(
+        "--all-categories",
+        action="store_true",
+        help="allow --objects of the 10 test categories (they are refused otherwise)",
+    )
+    ap.add_argument(
+        "--online-after",
+        type=int,
+        default=None,
+        help="warm-up steps before 30%% of each state's actions are chosen by the model's movability",
+    )
+    ap.add_argument(
+        "--online-fraction", type=float, default=None, help="share of online actions (paper: 0.3)"
+    )
     ap.add_argument("--chunk", type=int, default=None, help="engine vmap chunk (bounds device memory)")
-    ap.add_argument("--distributed", action="store_true",
-                    help="call jax.distributed.initialize() first (multi-host; reads JAX's coordinator settings "
-                    "from the environment or the cluster)")
+    ap.add_argument(
+        "--distributed",
+        action="store_true",
+        help="call jax.distributed.initialize() first (multi-host; reads JAX's coordinator settings "
+        "from the environment or the cluster)",
+    )
     ap.add_argument("--no-progress", action="store_true", help="no progress bar (logs only)")
     return ap
 
@@ -82,25 +124,49 @@ def main(argv: list[str] | None = None) -> int:
         except training.TrainingError as e:
             print(f"train: error: {e}", file=sys.stderr)
             return 2
-        overrides = {"steps": args.steps, "checkpoint_every": args.checkpoint_every, "log_every": args.log_every,
-                     "validate_every": args.validate_every}
+        overrides = {
+            "steps": args.steps,
+            "checkpoint_every": args.checkpoint_every,
+            "log_every": args.log_every,
+            "validate_every": args.validate_every,
+        }
     else:
-        overrides = {"out": out, "steps": args.steps, "checkpoint_every": args.checkpoint_every,
-                     "log_every": args.log_every, "validate_every": args.validate_every, "states": args.states,
-                     "actions_per_state": args.actions_per_state, "points": args.points,
-                     "learning_rate": args.lr, "warmup_steps": args.warmup, "schedule": args.schedule,
-                     "seed": args.seed, "object_dir": args.objects, "cache": args.cache, "objects": args.num_objects,
-                     "all_categories": args.all_categories or None, "online_after": args.online_after,
-                     "online_fraction": args.online_fraction, "chunk": args.chunk}
+        overrides = {
+            "out": out,
+            "steps": args.steps,
+            "checkpoint_every": args.checkpoint_every,
+            "log_every": args.log_every,
+            "validate_every": args.validate_every,
+            "states": args.states,
+            "actions_per_state": args.actions_per_state,
+            "points": args.points,
+            "learning_rate": args.lr,
+            "warmup_steps": args.warmup,
+            "schedule": args.schedule,
+            "seed": args.seed,
+            "object_dir": args.objects,
+            "cache": args.cache,
+            "objects": args.num_objects,
+            "all_categories": args.all_categories or None,
+            "online_after": args.online_after,
+            "online_fraction": args.online_fraction,
+            "chunk": args.chunk,
+        }
         if args.model:
             overrides["model"] = getattr(MotionPriorConfig, args.model)()
         cfg = training.preset(name)
     import dataclasses
 
     cfg = dataclasses.replace(cfg, **{k: v for k, v in overrides.items() if v is not None})
-    for flag, v in (("--steps", cfg.steps), ("--states", cfg.states), ("--actions-per-state", cfg.actions_per_state),
-                    ("--points", cfg.points), ("--log-every", cfg.log_every),
-                    ("--checkpoint-every", cfg.checkpoint_every), ("--validate-every", cfg.validate_every)):
+    for flag, v in (
+        ("--steps", cfg.steps),
+        ("--states", cfg.states),
+        ("--actions-per-state", cfg.actions_per_state),
+        ("--points", cfg.points),
+        ("--log-every", cfg.log_every),
+        ("--checkpoint-every", cfg.checkpoint_every),
+        ("--validate-every", cfg.validate_every),
+    ):
         if v < 1:
             print(f"train: error: {flag} must be positive (got {v})", file=sys.stderr)
             return 2
@@ -110,8 +176,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"train: error: {e}", file=sys.stderr)
         return 1 if isinstance(e, training.TrainingError) else 2
     val = summary.get("validation", {})
-    print(f"trained {summary['step']} steps ({summary['pairs_seen']:,} pairs) in {summary['wall_s']:.0f} s; "
-          + ", ".join(f"{k} {v:.4f}" for k, v in val.items()) + f"; bundle {summary['bundle']}")
+    print(
+        f"trained {summary['step']} steps ({summary['pairs_seen']:,} pairs) in {summary['wall_s']:.0f} s; "
+        + ", ".join(f"{k} {v:.4f}" for k, v in val.items())
+        + f"; bundle {summary['bundle']}"
+    )
     if summary.get("stopped_by"):
         return 130 if summary["stopped_by"] == "SIGINT" else 143
     return 0

@@ -30,7 +30,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--objects", type=int, default=110, help="procedural training objects in the library")
     ap.add_argument("--model", choices=["small", "base"], default="base", help="model preset")
     ap.add_argument("--steps", type=int, default=20, help="timed steps per measurement")
-    ap.add_argument("--devices", nargs="+", default=["all"], help="device counts to run on: integers or 'all'")
+    ap.add_argument(
+        "--devices", nargs="+", default=["all"], help="device counts to run on: integers or 'all'"
+    )
     ap.add_argument("--online", action="store_true", help="time the online-sampling generator instead")
     ap.add_argument("--workdir", default="runs/bench_train", help="objects cache")
     ap.add_argument("--json", default=None, help="also write the rows here")
@@ -58,16 +60,25 @@ def main(argv: list[str] | None = None) -> int:
         lib = jax.device_put(to_device(lib_host), replicated)
         for k in args.actions_per_state:
             b = args.states * n_dev
-            cfg = dataclasses.replace(training.preset("gpu"), states=b, actions_per_state=k, points=args.points,
-                                      model=getattr(MotionPriorConfig, args.model)())
+            cfg = dataclasses.replace(
+                training.preset("gpu"),
+                states=b,
+                actions_per_state=k,
+                points=args.points,
+                model=getattr(MotionPriorConfig, args.model)(),
+            )
             engine = training._engine(cfg)
             model = MotionPrior(cfg.model)
             tx, _ = training.make_optimizer(cfg)
             state = jax.device_put(training.init_state(model, tx, cfg), replicated)
             if args.online:
                 propose = training.make_proposer(model, cfg)
-                gen = jax.jit(lambda params, key: training.generate_online(  # noqa: B023
-                    engine, key, lib, b, k, lambda kk, c, m: propose(params, kk, c, m)), out_shardings=sharded)  # noqa: B023
+                gen = jax.jit(
+                    lambda params, key: training.generate_online(  # noqa: B023
+                        engine, key, lib, b, k, lambda kk, c, m: propose(params, kk, c, m)
+                    ),
+                    out_shardings=sharded,
+                )  # noqa: B023
                 generate = lambda key: gen(state.params, key)  # noqa: E731,B023
             else:
                 gen = jax.jit(lambda key: engine.generate(key, lib, b, k), out_shardings=sharded)  # noqa: B023
@@ -104,25 +115,44 @@ def main(argv: list[str] | None = None) -> int:
 
             t_loop = timed(loop)
             pairs = args.steps * b * k
-            row = {"devices": n_dev, "K": k, "B": b, "N": args.points, "model": args.model,
-                   "params": int(sum(x.size for x in jax.tree_util.tree_leaves(state.params))),
-                   "pairs_per_s": pairs / t_loop, "states_per_s": args.steps * b / t_loop,
-                   "train_only_pairs_per_s": pairs / t_train, "generator_pairs_per_s": pairs / t_gen,
-                   "generator_share": t_gen / t_loop, "step_ms": 1e3 * t_loop / args.steps, "compile_s": compile_s,
-                   "online": args.online}
+            row = {
+                "devices": n_dev,
+                "K": k,
+                "B": b,
+                "N": args.points,
+                "model": args.model,
+                "params": int(sum(x.size for x in jax.tree_util.tree_leaves(state.params))),
+                "pairs_per_s": pairs / t_loop,
+                "states_per_s": args.steps * b / t_loop,
+                "train_only_pairs_per_s": pairs / t_train,
+                "generator_pairs_per_s": pairs / t_gen,
+                "generator_share": t_gen / t_loop,
+                "step_ms": 1e3 * t_loop / args.steps,
+                "compile_s": compile_s,
+                "online": args.online,
+            }
             rows.append(row)
-            print(f"devices {n_dev} K {k}: {row['pairs_per_s']:,.0f} pairs/s, generator share "
-                  f"{row['generator_share']:.2f}, step {row['step_ms']:.1f} ms", flush=True)
+            print(
+                f"devices {n_dev} K {k}: {row['pairs_per_s']:,.0f} pairs/s, generator share "
+                f"{row['generator_share']:.2f}, step {row['step_ms']:.1f} ms",
+                flush=True,
+            )
     dev = all_devices[0]
-    print(f"\n{dev.platform} {getattr(dev, 'device_kind', '')}, {len(all_devices)} device(s) visible, jax "
-          f"{jax.__version__}\n")
-    print("| devices | K | B states | N | pairs/s | states/s | train step alone (pairs/s) | generator alone (pairs/s) "
-          "| generator share | step ms |")
+    print(
+        f"\n{dev.platform} {getattr(dev, 'device_kind', '')}, {len(all_devices)} device(s) visible, jax "
+        f"{jax.__version__}\n"
+    )
+    print(
+        "| devices | K | B states | N | pairs/s | states/s | train step alone (pairs/s) | generator alone (pairs/s) "
+        "| generator share | step ms |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['devices']} | {r['K']} | {r['B']} | {r['N']} | {r['pairs_per_s']:,.0f} | {r['states_per_s']:,.0f} "
-              f"| {r['train_only_pairs_per_s']:,.0f} | {r['generator_pairs_per_s']:,.0f} | {r['generator_share']:.2f} "
-              f"| {r['step_ms']:.1f} |")
+        print(
+            f"| {r['devices']} | {r['K']} | {r['B']} | {r['N']} | {r['pairs_per_s']:,.0f} | {r['states_per_s']:,.0f} "
+            f"| {r['train_only_pairs_per_s']:,.0f} | {r['generator_pairs_per_s']:,.0f} | {r['generator_share']:.2f} "
+            f"| {r['step_ms']:.1f} |"
+        )
     base = {r["K"]: r for r in rows if r["devices"] == 1}
     for r in rows:
         if r["devices"] > 1 and r["K"] in base:

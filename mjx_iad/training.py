@@ -61,7 +61,9 @@ class AugmentConfig:
     depth_noise: float = 0.003  # metres, std of a shift along each point's viewing ray
     normal_noise: float = 0.15  # std of a Gaussian added to unit normals before renormalising
     rgb_noise: float = 0.03  # std added to colours in [0, 1]
-    drop_fraction: float = 0.15  # points replaced by copies of other points (static shapes; never action points)
+    drop_fraction: float = (
+        0.15  # points replaced by copies of other points (static shapes; never action points)
+    )
 
 
 @dataclass(frozen=True)
@@ -125,10 +127,26 @@ def preset(name: str, **overrides) -> TrainConfig:
         cfg = TrainConfig(preset="cpu")
     elif name == "gpu":
         cfg = TrainConfig(
-            preset="gpu", steps=20000, states=64, actions_per_state=16, points=4096, surface_points=16384,
-            zbuffer=128, objects=330, val_objects=100, val_states=256, val_actions=8, learning_rate=1e-3,
-            warmup_steps=500, log_every=50, checkpoint_every=1000, validate_every=1000, online_after=2000,
-            online_candidates=64, model=MotionPriorConfig.base())
+            preset="gpu",
+            steps=20000,
+            states=64,
+            actions_per_state=16,
+            points=4096,
+            surface_points=16384,
+            zbuffer=128,
+            objects=330,
+            val_objects=100,
+            val_states=256,
+            val_actions=8,
+            learning_rate=1e-3,
+            warmup_steps=500,
+            log_every=50,
+            checkpoint_every=1000,
+            validate_every=1000,
+            online_after=2000,
+            online_candidates=64,
+            model=MotionPriorConfig.base(),
+        )
     else:
         raise ValueError(f"unknown preset {name!r}: choose cpu or gpu")
     return dataclasses.replace(cfg, **{k: v for k, v in overrides.items() if v is not None})
@@ -150,26 +168,48 @@ class TrainState:
 
 def make_optimizer(cfg: TrainConfig) -> tuple[optax.GradientTransformation, optax.Schedule]:
     if cfg.schedule == "cosine":
-        lr = optax.warmup_cosine_decay_schedule(0.0, cfg.learning_rate, max(cfg.warmup_steps, 1),
-                                                max(cfg.steps, cfg.warmup_steps + 1), cfg.learning_rate * 0.02)
+        lr = optax.warmup_cosine_decay_schedule(
+            0.0,
+            cfg.learning_rate,
+            max(cfg.warmup_steps, 1),
+            max(cfg.steps, cfg.warmup_steps + 1),
+            cfg.learning_rate * 0.02,
+        )
     elif cfg.schedule == "constant":
-        lr = optax.join_schedules([optax.linear_schedule(0.0, cfg.learning_rate, max(cfg.warmup_steps, 1)),
-                                   optax.constant_schedule(cfg.learning_rate)], [max(cfg.warmup_steps, 1)])
+        lr = optax.join_schedules(
+            [
+                optax.linear_schedule(0.0, cfg.learning_rate, max(cfg.warmup_steps, 1)),
+                optax.constant_schedule(cfg.learning_rate),
+            ],
+            [max(cfg.warmup_steps, 1)],
+        )
     else:
         raise ValueError(f"unknown schedule {cfg.schedule!r}: cosine or constant")
-    return optax.chain(optax.clip_by_global_norm(cfg.grad_clip),
-                       optax.adamw(lr, weight_decay=cfg.weight_decay)), lr
+    return optax.chain(
+        optax.clip_by_global_norm(cfg.grad_clip), optax.adamw(lr, weight_decay=cfg.weight_decay)
+    ), lr
 
 
 def init_state(model: MotionPrior, tx: optax.GradientTransformation, cfg: TrainConfig) -> TrainState:
     key = jax.random.PRNGKey(cfg.seed)
     b, k, n = 1, 1, cfg.points
     xyz = jax.random.normal(jax.random.fold_in(key, 1), (b, n, 3)) * 0.3 + jnp.array([0.0, 0.0, 5.0])
-    params = model.init({"params": jax.random.fold_in(key, 2), "shuffle": jax.random.fold_in(key, 3)}, xyz,
-                        jnp.zeros((b, n, 6)), jnp.zeros((b, k), jnp.int32), xyz[:, :k], jnp.ones((b, k, 3)) / 3**0.5,
-                        train=False)["params"]
-    return TrainState(jnp.zeros((), jnp.int32), params, tx.init(params), jax.random.fold_in(key, 4),
-                      jnp.zeros((), jnp.int32))
+    params = model.init(
+        {"params": jax.random.fold_in(key, 2), "shuffle": jax.random.fold_in(key, 3)},
+        xyz,
+        jnp.zeros((b, n, 6)),
+        jnp.zeros((b, k), jnp.int32),
+        xyz[:, :k],
+        jnp.ones((b, k, 3)) / 3**0.5,
+        train=False,
+    )["params"]
+    return TrainState(
+        jnp.zeros((), jnp.int32),
+        params,
+        tx.init(params),
+        jax.random.fold_in(key, 4),
+        jnp.zeros((), jnp.int32),
+    )
 
 
 def augment(key: jax.Array, xyz, features, cloud_index, cfg: AugmentConfig):
@@ -220,7 +260,9 @@ def prepare(key: jax.Array, batch, cfg: TrainConfig, train: bool = True):
     mask, position = batch.mask, batch.position
     if train:
         xyz_new, features, index = augment(key, xyz, features, ci, cfg.augment)
-        shift = jnp.take_along_axis(xyz_new, ci[..., None], axis=1) - jnp.take_along_axis(xyz, ci[..., None], axis=1)
+        shift = jnp.take_along_axis(xyz_new, ci[..., None], axis=1) - jnp.take_along_axis(
+            xyz, ci[..., None], axis=1
+        )
         position = position + shift
         mask = jnp.take_along_axis(mask, index[:, None, :], axis=2)
         xyz = xyz_new
@@ -252,9 +294,12 @@ def make_train_step(model: MotionPrior, tx: optax.GradientTransformation, cfg: T
         params = optax.apply_updates(state.params, updates)
         finite = jnp.isfinite(loss) & jnp.isfinite(grad_norm)
         keep = lambda new, old: jax.tree_util.tree_map(lambda a, b: jnp.where(finite, a, b), new, old)  # noqa: E731
-        new_state = state.replace(step=state.step + 1, params=keep(params, state.params),
-                                  opt_state=keep(opt_state, state.opt_state),
-                                  bad_steps=state.bad_steps + (~finite).astype(jnp.int32))
+        new_state = state.replace(
+            step=state.step + 1,
+            params=keep(params, state.params),
+            opt_state=keep(opt_state, state.opt_state),
+            bad_steps=state.bad_steps + (~finite).astype(jnp.int32),
+        )
         metrics = dict(metrics, loss=loss, grad_norm=grad_norm, finite=finite)
         return new_state, metrics
 
@@ -294,8 +339,13 @@ def motion_metrics(pred, targets: Targets, position, valid) -> dict:
         return jnp.einsum("bkij,bkj->bki", t[..., :3, :3], position) + t[..., :3, 3]
 
     contact = jnp.linalg.norm(moved(pred.transform) - moved(targets.motion), axis=-1)
-    return {"transform_mse": mean(mse), "mask_iou": mean(iou), "end_state_accuracy": mean(end_ok),
-            "contact_error_m": mean(contact), "confidence": mean(pred.confidence)}
+    return {
+        "transform_mse": mean(mse),
+        "mask_iou": mean(iou),
+        "end_state_accuracy": mean(end_ok),
+        "contact_error_m": mean(contact),
+        "confidence": mean(pred.confidence),
+    }
 
 
 # ---------------------------------------------------------------------------------------------
@@ -319,12 +369,15 @@ def make_proposer(model: MotionPrior, cfg: TrainConfig) -> Callable:
         b, n = part_points.shape
         k_pt, k_dir, k_pick = jax.random.split(key, 3)
         weights = part_points.astype(jnp.float32) + 1e-9
-        idx = jax.vmap(lambda kk, w: jax.random.choice(kk, n, (c,), p=w / jnp.sum(w)))(jax.random.split(k_pt, b),
-                                                                                       weights)  # (B, C)
+        idx = jax.vmap(lambda kk, w: jax.random.choice(kk, n, (c,), p=w / jnp.sum(w)))(
+            jax.random.split(k_pt, b), weights
+        )  # (B, C)
         u = jax.random.normal(k_dir, (b, c, 3))
         u = u / jnp.linalg.norm(u, axis=-1, keepdims=True)
         p = jnp.take_along_axis(cloud.xyz, idx[..., None], axis=1)  # (B, C, 3)
-        feats = model.apply({"params": params}, cloud.xyz, cloud.features, train=False, method=MotionPrior.encode)
+        feats = model.apply(
+            {"params": params}, cloud.xyz, cloud.features, train=False, method=MotionPrior.encode
+        )
         motion = model.apply({"params": params}, feats, idx, p, u, method=MotionPrior.motion)
         omega = jnp.linalg.norm(jnp.eye(4) - motion.transform, axis=(-2, -1))  # (B, C)
         logits = jax.lax.stop_gradient(omega) / cfg.online_temperature
@@ -364,8 +417,12 @@ def generate_online(engine, key: jax.Array, lib, num_states: int, actions_per_st
     n_w = jnp.einsum("bij,bkj->bki", r_wc, jnp.take_along_axis(cloud.normal, idx[..., None], axis=1))
     u_w = jnp.einsum("bij,bkj->bki", r_wc, u_c)
     pick = lambda new, old: jnp.where(use[..., None], new, old)  # noqa: E731
-    actions = actions.replace(position=pick(p_w, actions.position), normal=pick(n_w, actions.normal),
-                              direction=pick(u_w, actions.direction), valid=actions.valid | use)
+    actions = actions.replace(
+        position=pick(p_w, actions.position),
+        normal=pick(n_w, actions.normal),
+        direction=pick(u_w, actions.direction),
+        valid=actions.valid | use,
+    )
     return jax.vmap(engine.act, in_axes=(None, 0, 0, 0))(lib, st, cloud, actions)
 
 
@@ -385,7 +442,9 @@ def training_objects(cfg: TrainConfig, cache: Path, log=print) -> list[str]:
 
     src = Path(cfg.object_dir)
     if not src.is_dir():
-        raise InputError(src, None, "not a folder", "pass --objects DIR with PartNet-Mobility-style object folders")
+        raise InputError(
+            src, None, "not a folder", "pass --objects DIR with PartNet-Mobility-style object folders"
+        )
     folders = []
     for obj in sorted(p for p in src.iterdir() if p.is_dir()):
         if (obj / "model.xml").is_file():
@@ -399,13 +458,21 @@ def training_objects(cfg: TrainConfig, cache: Path, log=print) -> list[str]:
         summary = json.loads((out / "summary.json").read_text()) if (out / "summary.json").is_file() else {}
         category = summary.get("category")
         if not cfg.all_categories and category not in TRAIN_CATEGORIES:
-            raise InputError(obj, None, f"category {category!r} is not one of the 11 training categories "
-                             f"{', '.join(TRAIN_CATEGORIES)}",
-                             "remove it (the test categories must stay unseen) or pass --all-categories")
+            raise InputError(
+                obj,
+                None,
+                f"category {category!r} is not one of the 11 training categories "
+                f"{', '.join(TRAIN_CATEGORIES)}",
+                "remove it (the test categories must stay unseen) or pass --all-categories",
+            )
         folders.append(str(out))
     if not folders:
-        raise InputError(src, None, "no object folders (mobility.urdf or model.xml) found",
-                         "point --objects at a folder of PartNet-Mobility object folders")
+        raise InputError(
+            src,
+            None,
+            "no object folders (mobility.urdf or model.xml) found",
+            "point --objects at a folder of PartNet-Mobility object folders",
+        )
     log(f"objects: {len(folders)} from {src}")
     return folders
 
@@ -416,7 +483,10 @@ class MetricsLog:
     def __init__(self, out: Path, resume_step: int):
         self.path = out / "metrics.csv"
         self.val_path = out / "validation.csv"
-        for p in (self.path, self.val_path):  # on resume, drop rows past the restored step (they will be redone)
+        for p in (
+            self.path,
+            self.val_path,
+        ):  # on resume, drop rows past the restored step (they will be redone)
             if p.is_file():
                 rows = list(csv.DictReader(p.open()))
                 keep = [r for r in rows if int(r["step"]) <= resume_step]
@@ -485,6 +555,7 @@ def put_global(tree, sharding: NamedSharding):
     Unlike ``jax.device_put`` this also works when the mesh spans other processes' devices: each
     process fills only the shards its own devices hold.
     """
+
     def put(x):
         x = np.asarray(x)
         return jax.make_array_from_callback(x.shape, sharding, lambda index: x[index])
@@ -502,8 +573,12 @@ def _engine(cfg: TrainConfig):
     from mjx_iad.observe.pointcloud import PointCloudConfig
     from mjx_iad.sim.interaction import Engine, EngineConfig
 
-    return Engine(EngineConfig(camera=CameraConfig(height=cfg.zbuffer, width=cfg.zbuffer),
-                               cloud=PointCloudConfig(num_points=cfg.points)))
+    return Engine(
+        EngineConfig(
+            camera=CameraConfig(height=cfg.zbuffer, width=cfg.zbuffer),
+            cloud=PointCloudConfig(num_points=cfg.points),
+        )
+    )
 
 
 def save_config(cfg: TrainConfig, engine, out: Path) -> None:
@@ -516,7 +591,9 @@ def save_config(cfg: TrainConfig, engine, out: Path) -> None:
 def load_config(out: Path) -> TrainConfig:
     path = Path(out) / "config.json"
     if not path.is_file():
-        raise TrainingError(f"{path}: no config.json, so there is no run to resume here; start one without --resume")
+        raise TrainingError(
+            f"{path}: no config.json, so there is no run to resume here; start one without --resume"
+        )
     return TrainConfig.from_dict(json.loads(path.read_text())["train"])
 
 
@@ -528,8 +605,16 @@ def _commit() -> str | None:
     if os.environ.get("MJX_IAD_COMMIT"):
         return os.environ["MJX_IAD_COMMIT"]
     try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
-                              cwd=Path(__file__).parent).stdout.strip() or None
+        return (
+            subprocess.run(
+                ["git", "rev-parse", "HEAD"],
+                capture_output=True,
+                text=True,
+                check=True,
+                cwd=Path(__file__).parent,
+            ).stdout.strip()
+            or None
+        )
     except (OSError, subprocess.CalledProcessError):
         return None
 
@@ -558,21 +643,28 @@ def train(cfg: TrainConfig, resume: bool = False, log=print, progress: bool = Tr
     mesh = data_mesh()
     n_dev = mesh.devices.size
     if cfg.states % n_dev or cfg.val_states % n_dev:
-        raise TrainingError(f"--states {cfg.states} and val_states {cfg.val_states} must be multiples of the "
-                            f"{n_dev} devices")
+        raise TrainingError(
+            f"--states {cfg.states} and val_states {cfg.val_states} must be multiples of the {n_dev} devices"
+        )
     replicated, sharded = NamedSharding(mesh, P()), NamedSharding(mesh, P("data"))
     lib = put_global(lib, replicated)
     val_lib = put_global(val_lib, replicated)
-    log(f"library: {len(folders)} training objects ({len(meta.categories)} categories), {len(val_folders)} "
-        f"validation objects of the test categories; {n_dev} {jax.devices()[0].platform} device(s)")
+    log(
+        f"library: {len(folders)} training objects ({len(meta.categories)} categories), {len(val_folders)} "
+        f"validation objects of the test categories; {n_dev} {jax.devices()[0].platform} device(s)"
+    )
 
     model = MotionPrior(cfg.model)
     tx, lr_schedule = make_optimizer(cfg)
     state = put_global(init_state(model, tx, cfg), replicated)
     n_params = sum(x.size for x in jax.tree_util.tree_leaves(state.params))
     ckpt_dir = out / "checkpoints"
-    manager = ocp.CheckpointManager(ckpt_dir, options=ocp.CheckpointManagerOptions(
-        max_to_keep=cfg.keep_checkpoints, create=True, enable_async_checkpointing=False))
+    manager = ocp.CheckpointManager(
+        ckpt_dir,
+        options=ocp.CheckpointManagerOptions(
+            max_to_keep=cfg.keep_checkpoints, create=True, enable_async_checkpointing=False
+        ),
+    )
     start = 0
     if resume and manager.latest_step() is not None:
         abstract = jax.tree_util.tree_map(ocp.utils.to_shape_dtype_struct, state)
@@ -582,25 +674,36 @@ def train(cfg: TrainConfig, resume: bool = False, log=print, progress: bool = Tr
     elif resume:
         log(f"--resume: no checkpoint in {ckpt_dir} yet, starting at step 0")
     elif manager.latest_step() is not None:
-        raise TrainingError(f"{ckpt_dir} already holds checkpoints (step {manager.latest_step()}): pass --resume to "
-                            "continue that run, or choose another --out")
+        raise TrainingError(
+            f"{ckpt_dir} already holds checkpoints (step {manager.latest_step()}): pass --resume to "
+            "continue that run, or choose another --out"
+        )
 
     def generate(key, library, states, actions):
         return engine.generate(key, library, states, actions, cfg.chunk)
 
     data_key = jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 7)
-    gen_uniform = jax.jit(lambda key: generate(key, lib, cfg.states, cfg.actions_per_state), out_shardings=sharded)
+    gen_uniform = jax.jit(
+        lambda key: generate(key, lib, cfg.states, cfg.actions_per_state), out_shardings=sharded
+    )
     propose = make_proposer(model, cfg)
 
     def gen_online(params, key):
-        return generate_online(engine, key, lib, cfg.states, cfg.actions_per_state,
-                               lambda k, cloud, part_points: propose(params, k, cloud, part_points))
+        return generate_online(
+            engine,
+            key,
+            lib,
+            cfg.states,
+            cfg.actions_per_state,
+            lambda k, cloud, part_points: propose(params, k, cloud, part_points),
+        )
 
     gen_online = jax.jit(gen_online, out_shardings=sharded)
     train_step = jax.jit(make_train_step(model, tx, cfg), donate_argnums=(0,))
     eval_step = jax.jit(make_eval_step(model, cfg))
-    val_batch = jax.jit(lambda key: generate(key, val_lib, cfg.val_states, cfg.val_actions),
-                        out_shardings=sharded)(jax.random.PRNGKey(cfg.seed + 12345))
+    val_batch = jax.jit(
+        lambda key: generate(key, val_lib, cfg.val_states, cfg.val_actions), out_shardings=sharded
+    )(jax.random.PRNGKey(cfg.seed + 12345))
 
     metrics_log = MetricsLog(out, start)
     summary: dict = {"params": int(n_params), "devices": n_dev, "platform": jax.devices()[0].platform}
@@ -637,13 +740,18 @@ def train(cfg: TrainConfig, resume: bool = False, log=print, progress: bool = Tr
                     raise TrainingError(
                         f"non-finite loss or gradient at or before step {step} (loss {float(m['loss'])}); the last "
                         f"good checkpoint is step {good} in {ckpt_dir}. Lower --lr or raise --warmup and --resume, "
-                        "or report the config.json of this run")
+                        "or report the config.json of this run"
+                    )
                 now = time.perf_counter()
                 rate = (step - step_log) * pairs / max(now - t_log, 1e-9)
                 t_log, step_log = now, step
                 row = {k: float(v) for k, v in m.items() if k != "finite"}
-                row.update(pairs_seen=step * pairs, pairs_per_s=rate, lr=float(lr_schedule(step)),
-                           wall_s=now - t_start)
+                row.update(
+                    pairs_seen=step * pairs,
+                    pairs_per_s=rate,
+                    lr=float(lr_schedule(step)),
+                    wall_s=now - t_start,
+                )
                 metrics_log.write(step, row)
                 bar.set_postfix(loss=f"{row['loss']:.3f}", pairs_s=f"{rate:,.0f}")
             bar.update(1)
@@ -662,18 +770,41 @@ def train(cfg: TrainConfig, resume: bool = False, log=print, progress: bool = Tr
         log(f"nothing to do: the run in {out} is already at step {start} (raise --steps to continue)")
         last_val = validate(start)
     final = int(state.step)
-    bundle = model_checkpoint.export(state.params, cfg.model, engine.cfg, out / "motion_prior", card={
-        "command": " ".join(["python", *sys.argv]) if sys.argv and sys.argv[0].endswith("train.py") else None,
-        "card": getattr(jax.devices()[0], "device_kind", jax.devices()[0].platform), "devices": n_dev,
-        "platform": jax.devices()[0].platform, "steps": final, "pairs_seen": final * pairs,
-        "wall_s": time.perf_counter() - t_start, "commit": _commit(), "validation": last_val,
-        "params": int(n_params), "train_config": cfg.to_dict()})
-    summary.update(step=final, pairs_seen=final * pairs, validation=last_val, stopped_by=stopped_by,
-                   wall_s=time.perf_counter() - t_start, bundle=str(bundle))
+    bundle = model_checkpoint.export(
+        state.params,
+        cfg.model,
+        engine.cfg,
+        out / "motion_prior",
+        card={
+            "command": " ".join(["python", *sys.argv])
+            if sys.argv and sys.argv[0].endswith("train.py")
+            else None,
+            "card": getattr(jax.devices()[0], "device_kind", jax.devices()[0].platform),
+            "devices": n_dev,
+            "platform": jax.devices()[0].platform,
+            "steps": final,
+            "pairs_seen": final * pairs,
+            "wall_s": time.perf_counter() - t_start,
+            "commit": _commit(),
+            "validation": last_val,
+            "params": int(n_params),
+            "train_config": cfg.to_dict(),
+        },
+    )
+    summary.update(
+        step=final,
+        pairs_seen=final * pairs,
+        validation=last_val,
+        stopped_by=stopped_by,
+        wall_s=time.perf_counter() - t_start,
+        bundle=str(bundle),
+    )
     (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float) + "\n")
     try:
         plot_curves(out)
-        plot_predictions(model, state.params, jax.device_get(val_batch), val_meta, cfg, out / "predictions.png")
+        plot_predictions(
+            model, state.params, jax.device_get(val_batch), val_meta, cfg, out / "predictions.png"
+        )
     except Exception as e:  # figures must never lose a finished run
         log(f"warning: figures failed: {e}")
     return summary
@@ -735,8 +866,12 @@ def plot_predictions(model, params, batch, meta, cfg: TrainConfig, path: Path, c
     for j, (b, k) in enumerate(picks):
         xyz = np.asarray(batch.cloud.xyz[b])
         p = np.asarray(batch.position[b, k])
-        for row, (mask, t, title) in enumerate(((batch.mask[b, k], batch.motion[b, k], "true"),
-                                                 (pred.mask_logits[b, k] > 0, pred.transform[b, k], "predicted"))):
+        for row, (mask, t, title) in enumerate(
+            (
+                (batch.mask[b, k], batch.motion[b, k], "true"),
+                (pred.mask_logits[b, k] > 0, pred.transform[b, k], "predicted"),
+            )
+        ):
             ax = fig.add_subplot(2, len(picks), row * len(picks) + j + 1, projection="3d")
             m = np.asarray(mask)
             ax.scatter(xyz[~m, 0], xyz[~m, 2], -xyz[~m, 1], s=0.4, c="0.65")
@@ -749,7 +884,9 @@ def plot_predictions(model, params, batch, meta, cfg: TrainConfig, path: Path, c
             ax.set_title(f"{title}: {name}\n|p'-p| {np.linalg.norm(q - p):.3f} m", fontsize=8)
             ax.view_init(elev=5, azim=-80)
             ax.set_axis_off()
-    fig.suptitle("validation pairs (test categories): orange = mask, red = action u, blue = p moved by the motion")
+    fig.suptitle(
+        "validation pairs (test categories): orange = mask, red = action u, blue = p moved by the motion"
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)

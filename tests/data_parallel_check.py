@@ -49,10 +49,15 @@ def main() -> int:
     n, b, k = 128, 4, 2
     cfg = dataclasses.replace(training.preset("cpu"), points=n, states=b, actions_per_state=k, warmup_steps=1)
     lib, _ = build_library([Path(args.model_xml).parent], LibraryConfig(num_points=1024))
-    engine = Engine(EngineConfig(camera=CameraConfig(height=32, width=32), cloud=PointCloudConfig(num_points=n)))
+    engine = Engine(
+        EngineConfig(camera=CameraConfig(height=32, width=32), cloud=PointCloudConfig(num_points=n))
+    )
     # The same global batch on every process: generated on the host CPU device, then laid out.
-    batch = jax.device_get(jax.jit(lambda key: engine.generate(key, to_device(lib), b, k),
-                                   device=jax.local_devices()[0])(jax.random.PRNGKey(0)))
+    batch = jax.device_get(
+        jax.jit(lambda key: engine.generate(key, to_device(lib), b, k), device=jax.local_devices()[0])(
+            jax.random.PRNGKey(0)
+        )
+    )
     model = MotionPrior(cfg.model)
     tx, _ = training.make_optimizer(cfg)
     step = training.make_train_step(model, tx, cfg)
@@ -70,8 +75,9 @@ def main() -> int:
             seq.append(float(m["loss"]))
         losses[name] = seq
     if jax.process_index() == 0:
-        Path(args.out).write_text(json.dumps({"devices": jax.device_count(), "processes": jax.process_count(),
-                                              **losses}))
+        Path(args.out).write_text(
+            json.dumps({"devices": jax.device_count(), "processes": jax.process_count(), **losses})
+        )
     return 0
 
 

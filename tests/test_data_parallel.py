@@ -33,8 +33,12 @@ def _check(result: dict) -> None:
 @pytest.mark.slow
 def test_four_devices_match_one(tmp_path, two_link_model):
     out = tmp_path / "four.json"
-    subprocess.run([sys.executable, str(SCRIPT), str(out), "--model-xml", str(two_link_model)], env=_env(4),
-                   check=True, timeout=900)
+    subprocess.run(
+        [sys.executable, str(SCRIPT), str(out), "--model-xml", str(two_link_model)],
+        env=_env(4),
+        check=True,
+        timeout=900,
+    )
     result = json.loads(out.read_text())
     assert result["devices"] == 4
     _check(result)
@@ -46,9 +50,25 @@ def test_two_processes_match_one_device(tmp_path, two_link_model):
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     out = tmp_path / "two.json"
-    procs = [subprocess.Popen([sys.executable, str(SCRIPT), str(out), "--model-xml", str(two_link_model),
-                               "--process-id", str(i), "--num-processes", "2", "--port", str(port)], env=_env(2))
-             for i in range(2)]
+    procs = [
+        subprocess.Popen(
+            [
+                sys.executable,
+                str(SCRIPT),
+                str(out),
+                "--model-xml",
+                str(two_link_model),
+                "--process-id",
+                str(i),
+                "--num-processes",
+                "2",
+                "--port",
+                str(port),
+            ],
+            env=_env(2),
+        )
+        for i in range(2)
+    ]
     try:
         codes = [p.wait(timeout=900) for p in procs]
     finally:

@@ -54,10 +54,20 @@ def test_pull_on_the_drawer_front_translates_along_its_axis(prior, two_link_mode
         facing = cloud.normal @ axis_c  # the front face's normal points along the opening direction
         idx = int(np.argmax(np.where(on_drawer, np.abs(facing), -np.inf)))
         p = cloud.xyz[idx]
-        feats = model.apply({"params": prior.params}, jnp.asarray(cloud.xyz)[None], jnp.asarray(cloud.features)[None],
-                            method=MotionPrior.encode)
-        motion = model.apply({"params": prior.params}, feats, jnp.array([[idx]]), jnp.asarray(p)[None, None],
-                             jnp.asarray(axis_c)[None, None], method=MotionPrior.motion)
+        feats = model.apply(
+            {"params": prior.params},
+            jnp.asarray(cloud.xyz)[None],
+            jnp.asarray(cloud.features)[None],
+            method=MotionPrior.encode,
+        )
+        motion = model.apply(
+            {"params": prior.params},
+            feats,
+            jnp.array([[idx]]),
+            jnp.asarray(p)[None, None],
+            jnp.asarray(axis_c)[None, None],
+            method=MotionPrior.motion,
+        )
         t = np.asarray(motion.transform[0, 0])
         moved = t[:3, :3] @ p + t[:3, 3] - p
         cos = moved @ axis_c / max(np.linalg.norm(moved), 1e-9)

@@ -39,25 +39,55 @@ def compile_cache(tmp_path_factory):
 def cabinet_batch(two_link_model):
     """A fixed batch of B states x K actions on the two-link cabinet."""
     lib, _ = build_library([two_link_model.parent], LibraryConfig(num_points=2048))
-    engine = Engine(EngineConfig(camera=CameraConfig(height=48, width=48), cloud=PointCloudConfig(num_points=N),
-                                 static_fraction=0.0))
+    engine = Engine(
+        EngineConfig(
+            camera=CameraConfig(height=48, width=48),
+            cloud=PointCloudConfig(num_points=N),
+            static_fraction=0.0,
+        )
+    )
     return jax.device_get(engine.generate(jax.random.PRNGKey(0), to_device(lib), B, K))
 
 
 def tiny_config(tmp, **kw) -> training.TrainConfig:
-    base = training.preset("cpu", out=str(tmp / "run"), cache=str(tmp.parent / "objects_cache"), steps=6, states=2,
-                           actions_per_state=2, points=128, surface_points=1024, zbuffer=32, objects=2,
-                           val_objects=1, val_states=2, val_actions=2, log_every=1, checkpoint_every=3,
-                           validate_every=3, online_after=3, online_candidates=4, warmup_steps=2)
+    base = training.preset(
+        "cpu",
+        out=str(tmp / "run"),
+        cache=str(tmp.parent / "objects_cache"),
+        steps=6,
+        states=2,
+        actions_per_state=2,
+        points=128,
+        surface_points=1024,
+        zbuffer=32,
+        objects=2,
+        val_objects=1,
+        val_states=2,
+        val_actions=2,
+        log_every=1,
+        checkpoint_every=3,
+        validate_every=3,
+        online_after=3,
+        online_candidates=4,
+        warmup_steps=2,
+    )
     return dataclasses.replace(base, **kw)
 
 
 @pytest.mark.slow
 def test_overfits_a_fixed_two_link_cabinet_batch(cabinet_batch):
     """Without augmentation the small model memorises one batch: mask IoU > 0.9, transform MSE < 1e-3."""
-    cfg = dataclasses.replace(training.preset("cpu"), points=N, states=B, actions_per_state=K, learning_rate=3e-3,
-                              warmup_steps=10, steps=300, schedule="constant",
-                              augment=training.AugmentConfig(0.0, 0.0, 0.0, 0.0))
+    cfg = dataclasses.replace(
+        training.preset("cpu"),
+        points=N,
+        states=B,
+        actions_per_state=K,
+        learning_rate=3e-3,
+        warmup_steps=10,
+        steps=300,
+        schedule="constant",
+        augment=training.AugmentConfig(0.0, 0.0, 0.0, 0.0),
+    )
     model = MotionPrior(cfg.model)
     tx, _ = training.make_optimizer(cfg)
     state = training.init_state(model, tx, cfg)
@@ -74,8 +104,9 @@ def test_overfits_a_fixed_two_link_cabinet_batch(cabinet_batch):
 
 
 def test_augmentation_keeps_action_points_and_labels_consistent(cabinet_batch):
-    cfg = training.TrainConfig(augment=training.AugmentConfig(depth_noise=0.0, normal_noise=0.0, rgb_noise=0.0,
-                                                              drop_fraction=0.5))
+    cfg = training.TrainConfig(
+        augment=training.AugmentConfig(depth_noise=0.0, normal_noise=0.0, rgb_noise=0.0, drop_fraction=0.5)
+    )
     batch = jax.tree_util.tree_map(jnp.asarray, cabinet_batch)
     (xyz, feats, ci, pos, _), targets = training.prepare(jax.random.PRNGKey(3), batch, cfg, train=True)
     xyz, ci = np.asarray(xyz), np.asarray(ci)
@@ -94,7 +125,8 @@ def test_augmentation_keeps_action_points_and_labels_consistent(cabinet_batch):
     (_, _, _, pos, _), targets = training.prepare(jax.random.PRNGKey(4), batch, cfg, train=True)
     t = np.asarray(batch.motion)
     rebuilt = np.einsum("bkij,bkj->bki", np.eye(3) - t[..., :3, :3], np.asarray(pos)) + np.asarray(
-        targets.local_translation)
+        targets.local_translation
+    )
     np.testing.assert_allclose(rebuilt, t[..., :3, 3], atol=1e-5)
 
 
@@ -131,7 +163,11 @@ def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path, comp
     if good is not None:  # whatever was saved is finite
         restored = manager.restore(good)
         leaves = jax.tree_util.tree_leaves(restored)
-        assert all(np.isfinite(np.asarray(x)).all() for x in leaves if np.issubdtype(np.asarray(x).dtype, np.floating))
+        assert all(
+            np.isfinite(np.asarray(x)).all()
+            for x in leaves
+            if np.issubdtype(np.asarray(x).dtype, np.floating)
+        )
 
 
 def test_fresh_run_refuses_to_overwrite_checkpoints(tmp_path):
@@ -171,7 +207,9 @@ def test_bundle_round_trip_and_bad_bundle(tmp_path):
     path = model_checkpoint.export(state.params, cfg, EngineConfig(), tmp_path / "bundle", card={"steps": 0})
     prior = model_checkpoint.load(path)
     assert prior.config == cfg and prior.engine_config == EngineConfig()
-    for a, b in zip(jax.tree_util.tree_leaves(prior.params), jax.tree_util.tree_leaves(state.params), strict=True):
+    for a, b in zip(
+        jax.tree_util.tree_leaves(prior.params), jax.tree_util.tree_leaves(state.params), strict=True
+    ):
         np.testing.assert_array_equal(a, np.asarray(b))
     shutil.copy(path / "config.json", tmp_path / "config.json")
     (path / "params.msgpack").write_bytes(b"not msgpack")
