@@ -1,39 +1,168 @@
-"""CPU evaluation entry point: execute actions on objects in C MuJoCo and score them.
+"""CPU evaluation entry point: interactive anomaly detection on a benchmark, in C MuJoCo.
 
-    python evaluate.py [--procedural 10] [--objects DIR ...] [--actions 64] [--out runs/eval]
+    python evaluate.py --bench DIR --out OUT [--checkpoint CKPT] [--split test_seen|test_unseen|all]
+                       [--method ours|oracle-anticipation|random] [--observed flow|true]
+                       [--frames-per-action K] [--workers K] [--batch B] [--limit N] [--video] [--seed S]
 
-Today this evaluates the random-interaction policy (a random movable part, a visible point of it,
-a direction uniform on the sphere; the paper's baseline B sampler) with the paper's action success
-rate (ASR) per object and category. Objects: --objects takes converted MJCF folders, URDF files or
-PartNet-Mobility folders (converted into --out/converted); --procedural N adds N procedural objects of
-the paper's 10 test categories. Writes --out/evaluation.json and --out/asr.png.
+For every test object of the benchmark (``python -m mjx_iad.benchmark build -o DIR --convert``): plan
+actions and anticipate the normal motion (``ours``: the motion prior, without touching the object),
+execute the actions on the (possibly anomalous) object in C MuJoCo, render RGB-D after every action,
+estimate the observed motion (optical flow + Kabsch/RANSAC, or the simulator's true motion with
+``--observed true``), and score every movable part by the Hausdorff distance between the anticipated
+and the observed trajectory. See docs/evaluation.md.
+
+Outputs in OUT: ``objects/<id>.json`` (one per finished object: a killed run resumes where it stopped;
+objects already there are not recomputed), ``scores.csv`` (one row per ground-truth movable part),
+``summary.json`` (AUROC in percent per split, category, anomaly type and severity; ASR, PSR, seconds
+per object), ``table.md``, ``roc.png``, ``auroc_vs_steps.png``, ``figures/<id>.png`` (anticipated vs
+observed trajectories over the first frame), ``videos/<id>.mp4`` with ``--video``, ``errors.json``.
+A manifest row whose files are missing or broken is reported on stderr and in errors.json, and the
+run goes on (exit status 1 at the end).
+
+Without --bench, the older random-action mode: ASR of random actions on converted folders
+(``--objects``) or procedural objects (``--procedural N``), written to OUT/evaluation.json.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
-from converters.errors import InputError
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from converters.errors import InputError  # noqa: E402
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--bench", help="benchmark folder (holds manifest.jsonl; build it with --convert)")
+    ap.add_argument("--out", default=None, help="output folder (default runs/eval; reuse it to resume a run)")
+    ap.add_argument(
+        "--checkpoint",
+        default=None,
+        help="motion-prior bundle for --method ours (default assets/checkpoints/motion_prior)",
+    )
+    ap.add_argument(
+        "--split",
+        choices=("test_seen", "test_unseen", "all"),
+        default="all",
+        help="which test split(s) to evaluate (default all: both)",
+    )
+    ap.add_argument(
+        "--method",
+        choices=("ours", "oracle-anticipation", "random"),
+        default="ours",
+        help="ours: motion-prior planning and anticipation; oracle-anticipation: a kinematic policy "
+        "anticipated by simulating the normal twin (an upper bound); random: random actions "
+        "(baseline B's sampler) anticipated by the normal twin (default ours)",
+    )
+    ap.add_argument(
+        "--observed",
+        choices=("flow", "true"),
+        default="flow",
+        help="observed motion from optical flow + Kabsch/RANSAC, or the simulator's true motion "
+        "(a check that separates estimator error from detection error; default flow)",
+    )
+    ap.add_argument(
+        "--frames-per-action",
+        type=int,
+        default=1,
+        help="RGB-D frames rendered per action (default 1: only after it); K > 1 also renders K - 1 states during "
+        "the action and chains the flow between them (smaller flow per frame: more robust, K times the cost)",
+    )
+    ap.add_argument(
+        "--workers", type=int, default=1, help="processes evaluating objects in parallel (default 1)"
+    )
+    ap.add_argument(
+        "--batch",
+        type=int,
+        default=1,
+        help="objects per worker task whose motion-prior calls are batched together (default 1)",
+    )
+    ap.add_argument("--limit", type=int, default=None, help="evaluate only the first N objects of the split")
+    ap.add_argument("--video", action="store_true", help="also write OUT/videos/<id>.mp4 of each interaction")
+    ap.add_argument("--no-figures", action="store_true", help="skip the per-object trajectory figures")
+    ap.add_argument(
+        "--seed", type=int, default=0, help="seed for cameras, clouds and action sampling (default 0)"
+    )
+    ap.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    legacy = ap.add_argument_group("random-action ASR mode (without --bench)")
+    legacy.add_argument(
+        "--objects", nargs="*", default=[], help="MJCF folders (model.xml), URDF files or PartNet folders"
+    )
+    legacy.add_argument(
+        "--procedural",
+        type=int,
+        default=None,
+        help="add this many procedural objects of the 10 test categories (default 10 without --objects)",
+    )
+    legacy.add_argument("--actions", type=int, default=64, help="random actions per object (default 64)")
+    return ap
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--objects", nargs="*", default=[], help="MJCF folders (model.xml), URDF files or PartNet folders")
-    ap.add_argument("--procedural", type=int, default=10,
-                    help="add this many procedural objects of the 10 test categories (default 10; 0 for none)")
-    ap.add_argument("--actions", type=int, default=64, help="random actions per object (default 64)")
-    ap.add_argument("--seed", type=int, default=0, help="seed for objects and actions (default 0)")
-    ap.add_argument("--out", default="runs/eval", help="output folder (default runs/eval)")
+    ap = _parser()
     args = ap.parse_args(argv)
+    if args.bench is None:
+        return _random_asr(ap, args)
+    if min(args.workers, args.batch, args.frames_per_action) < 1 or (
+        args.limit is not None and args.limit < 1
+    ):
+        ap.error("--workers, --batch, --frames-per-action and --limit must be positive")
+    from mjx_iad import evaluation
 
+    out = Path(args.out or "runs/eval")
+    try:
+        from mjx_iad.execution import ExecutionConfig
+
+        cfg = evaluation.LoopConfig(
+            method=args.method,
+            observed=args.observed,
+            seed=args.seed,
+            video=args.video,
+            figures=not args.no_figures,
+            execution=ExecutionConfig(frames_per_action=args.frames_per_action),
+        )
+        summary = evaluation.run_benchmark(
+            args.bench,
+            out,
+            cfg,
+            args.checkpoint,
+            args.split,
+            args.limit,
+            args.workers,
+            args.batch,
+            progress=not args.quiet,
+            log=lambda m: print(m, file=sys.stderr),
+        )
+    except InputError as e:
+        print(f"evaluate: error: {e}", file=sys.stderr)
+        return 2
+    a = summary["auroc"]
+
+    def pct(x):
+        return "n/a" if x is None else f"{x:.1f}"
+
+    print(
+        f"{args.method} ({args.observed}): AUROC test_seen {pct(a['test_seen'])}, test_unseen {pct(a['test_unseen'])}; "
+        f"ASR {pct(summary['asr'])}, PSR {pct(summary['psr'])}; {summary['objects']} objects, "
+        f"{summary['seconds_per_object']} s per object (median); wrote {out / 'summary.json'}, "
+        f"{out / 'scores.csv'}, {out / 'table.md'}"
+    )
+    return 1 if summary["errors"] else 0
+
+
+def _random_asr(ap: argparse.ArgumentParser, args) -> int:
+    """The random-interaction ASR report of earlier releases (mjx_iad.evaluation.random_policy)."""
     from converters.urdf2mjcf import convert
     from mjx_iad import evaluation
     from mjx_iad.datagen import procedural_objects
     from mjx_iad.objects.registry import TEST_CATEGORIES
 
-    out = Path(args.out)
+    out = Path(args.out or "runs/eval")
     folders = []
     try:
         for src in args.objects:
@@ -47,14 +176,19 @@ def main(argv: list[str] | None = None) -> int:
     except InputError as e:
         print(f"evaluate: error: {e}", file=sys.stderr)
         return 2
-    if args.procedural:
-        folders += procedural_objects(out / "objects", args.procedural, TEST_CATEGORIES, args.seed + 1)
+    procedural = args.procedural if args.procedural is not None else (0 if folders else 10)
+    if procedural:
+        folders += procedural_objects(out / "objects", procedural, TEST_CATEGORIES, args.seed + 1)
     if not folders:
-        ap.error("no objects: give --objects or --procedural N")
-    report = evaluation.random_policy(folders, evaluation.RandomPolicyConfig(actions=args.actions, seed=args.seed))
+        ap.error("no objects: give --bench DIR, or --objects / --procedural N for the random-action ASR")
+    report = evaluation.random_policy(
+        folders, evaluation.RandomPolicyConfig(actions=args.actions, seed=args.seed)
+    )
     evaluation.save(report, out)
-    print(f"random policy: ASR {report['asr']:.3f} over {report['actions']} actions; wrote {out / 'evaluation.json'}, "
-          f"{out / 'asr.png'}")
+    print(
+        f"random policy: ASR {report['asr']:.3f} over {report['actions']} actions; wrote {out / 'evaluation.json'}, "
+        f"{out / 'asr.png'}"
+    )
     return 0
 
 

@@ -1,19 +1,1114 @@
-"""CPU evaluation: execute actions on objects in C MuJoCo and score them.
+"""CPU evaluation in C MuJoCo: the interactive anomaly-detection loop on a benchmark (paper, sections
+3.3-3.4 and 4.3), and the random-action ASR report of earlier releases (:func:`random_policy`).
 
-Today: the random-interaction policy (the paper's baseline B action sampler: a random movable part,
-a visible point of it, a direction uniform on the sphere) executed by the C MuJoCo reference, with
-the paper's action success rate (ASR: the contact point moves more than 0.01 m or the part's primary
-joint more than half its range; one definition with the MJX labels, :mod:`mjx_iad.sim.outcome`).
-The interactive anomaly-detection loop builds on this module.
+Per test object (a manifest row of :mod:`mjx_iad.benchmark`):
+
+1. **Observe.** A :class:`mjx_iad.execution.Scene` of the (possibly anomalous) object at rest, a fixed
+   paper camera drawn per object, the first RGB-D frame and the input cloud S_0 back-projected from it.
+2. **Plan and anticipate**, by method:
+   - ``ours``: :func:`mjx_iad.anticipation.anticipate` with the motion prior, from S_0 alone (several
+     objects' network calls are batched); the plan's per-part masks define the parts;
+   - ``oracle-anticipation``: an upper bound on what the benchmark allows. The NORMAL twin (the
+     object without its anomaly: regenerated from the manifest's category and seed, or the real
+     object's normal row) is simulated in its own C MuJoCo scene with the same camera; each
+     ground-truth movable part is driven by a kinematic policy (a visible point of the part whose
+     lever, its speed per unit joint motion, lies in the middle of the part's levers; the direction
+     of that point's velocity under the joint) to its opening end, ``overshoot_steps`` past it, then
+     back to its closing end, at most ``max_steps`` actions per part; the twin's true motions are the
+     anticipation;
+   - ``random``: the paper's baseline-B action sampler, ``max_steps`` actions per ground-truth part,
+     each at a random visible point of the part with a direction uniform on the sphere, anticipated
+     with the normal twin as the oracle (so ``random`` vs ``oracle-anticipation`` isolates the policy).
+3. **Execute** the same camera-frame actions on the test object (each from the state the previous one
+   left), render after every action (and ``ExecutionConfig.frames_per_action - 1`` times during it).
+4. **Observe motion** per action: optical flow + Kabsch/RANSAC (:mod:`mjx_iad.observe.flow`, the fit
+   restricted to the part's pixels: its points in S_0 moved by the part's observed motion so far,
+   projected into the frame before the action; ``flow_region="moving"`` uses the moving pixels
+   instead), or the simulator's true motion of the body the cup held (``observed="true"``, the check
+   mode).
+5. **Score** (:mod:`mjx_iad.scoring`): per part, the Hausdorff distance between the anticipated and
+   the observed trajectory of its points (up to ``trajectory_points`` of them, camera frame); also the
+   score relative to the anticipated travel, and the score after 1..T_max steps.
+6. **Map to ground-truth parts.** A predicted part (``ours``) belongs to the movable part that most of
+   its mask's points show in S_0 (majority vote of the points' body ids, a fixed child counting for
+   its movable ancestor); parts voted to a static body are dropped. A ground-truth part examined by
+   several predicted parts takes the largest score (its steps add up). A ground-truth part that was
+   never examined is reported with ``steps`` 0, ``examined`` false and score 0: nothing anomalous
+   was seen, so it ranks as normal (an anomalous part missed this way costs AUROC, as it should).
+
+ASR (paper Table 2) counts every executed action; PSR counts every ground-truth part with a limited
+joint: it succeeded if its primary joint reached an end state (fully open or closed) other than the
+one it started in at any point of the object's execution (:func:`mjx_iad.scoring.part_success`).
+The paper evaluates both on normal objects of the test categories; ``summary.json`` gives them over
+the normal objects (``asr``, ``psr``) and over every object (``asr_all``, ``psr_all``).
+
+:func:`random_policy` (``evaluate.py`` without ``--bench``) is the earlier report: the ASR of random
+actions (a random movable part, a visible point of it, u uniform on the sphere) from random states.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
-from dataclasses import dataclass
+import os
+import time
+import zlib
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from converters.errors import InputError
+from mjx_iad.anticipation import AnticipationConfig
+from mjx_iad.execution import ExecutionConfig
+from mjx_iad.observe.flow import FlowConfig
+
+METHODS = ("ours", "oracle-anticipation", "random")
+OBSERVED = ("flow", "true")
+SPLITS = ("test_seen", "test_unseen", "all")
+DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[1] / "assets" / "checkpoints" / "motion_prior"
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    method: str = "ours"
+    observed: str = "flow"
+    seed: int = 0
+    anticipation: AnticipationConfig = field(default_factory=AnticipationConfig)
+    execution: ExecutionConfig = field(default_factory=ExecutionConfig)
+    flow: FlowConfig = field(default_factory=FlowConfig)
+    flow_region: str = "tracked"  # "tracked" (the part's points moved by its observed motion) | "moving"
+    cloud_points: int = 4096  # S_0 size for the twin methods (ours uses the prior's training N)
+    trajectory_points: int = 512  # part points whose trajectories are compared (seeded subset)
+    # Oracle: points drawn among those whose lever (speed per unit joint motion) lies between these
+    # quantiles: a long lever turns a hinge little per 0.18 m action, a very short one needs much torque.
+    lever_band: tuple[float, float] = (0.3, 0.7)
+    video: bool = False
+    figures: bool = True
+
+    def __post_init__(self):
+        if self.method not in METHODS:
+            raise InputError(
+                None, "--method", f"unknown method {self.method!r}", f"use one of {', '.join(METHODS)}"
+            )
+        if self.observed not in OBSERVED:
+            raise InputError(
+                None, "--observed", f"unknown mode {self.observed!r}", f"use one of {', '.join(OBSERVED)}"
+            )
+        if self.flow_region not in ("tracked", "moving"):
+            raise InputError(
+                None,
+                "LoopConfig.flow_region",
+                f"unknown region {self.flow_region!r}",
+                "use 'tracked' or 'moving'",
+            )
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def object_seed(object_id: str, seed: int) -> int:
+    return (zlib.crc32(object_id.encode()) ^ (seed * 2654435761)) & 0x7FFFFFFF
+
+
+# ---------------------------------------------------------------------------------------------
+# Benchmark rows
+# ---------------------------------------------------------------------------------------------
+
+
+def select_rows(rows: list[dict], split: str, limit: int | None = None) -> list[dict]:
+    """The test rows of ``split`` (``all``: both test splits) in manifest order, the first ``limit``."""
+    if split not in SPLITS:
+        raise InputError(None, "--split", f"unknown split {split!r}", f"use one of {', '.join(SPLITS)}")
+    keep = ("test_seen", "test_unseen") if split == "all" else (split,)
+    out = [r for r in rows if r.get("split") in keep]
+    return out[:limit] if limit is not None else out
+
+
+def model_path(bench: Path, row: dict) -> Path:
+    """The converted model.xml of a manifest row; InputError naming the file and the fix if missing."""
+    rel = row.get("mjcf")
+    if not rel:
+        raise InputError(
+            bench / "manifest.jsonl",
+            f"object {row.get('id')}",
+            "has no converted model (mjcf is null)",
+            "rebuild the benchmark with --convert",
+        )
+    xml = bench / rel / "model.xml"
+    if not xml.is_file():
+        raise InputError(xml, None, "missing", "rebuild the benchmark with --convert (or restore the folder)")
+    return xml
+
+
+def twin_model(bench: Path, row: dict, rows_by_id: dict[str, dict], cache: Path) -> Path:
+    """model.xml of the NORMAL twin of ``row`` (the row itself if it is normal).
+
+    Procedural objects are regenerated from (category, seed) and converted into ``cache``; a real
+    object's twin is its normal row ``pm_<origin>`` of the manifest.
+    """
+    if not any(p.get("anomaly") for p in row["parts"]):
+        return model_path(bench, row)
+    if row.get("source") == "partnet":
+        normal = rows_by_id.get(f"pm_{row.get('origin')}")
+        if normal is None:
+            raise InputError(
+                bench / "manifest.jsonl",
+                f"object {row['id']}",
+                "its normal twin is not in the manifest",
+                "rebuild the benchmark",
+            )
+        return model_path(bench, normal)
+    from converters.atomic import atomic_folder
+    from converters.urdf2mjcf import convert
+    from mjx_iad.objects.registry import generate
+
+    out = cache / row["id"]
+    if not (out / "mjcf" / "model.xml").is_file():
+        with atomic_folder(out) as tmp:
+            generate(row["category"], int(row["seed"])).write(tmp / "urdf")
+            convert(tmp / "urdf", tmp / "mjcf")
+    return out / "mjcf" / "model.xml"
+
+
+# ---------------------------------------------------------------------------------------------
+# One object
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class Prepared:
+    row: dict
+    scene: object  # execution.Scene of the test object
+    cloud: object  # PointCloud S_0
+    seed: int
+    seconds_prepare: float
+
+
+def prepare(bench: Path, row: dict, cfg: LoopConfig, num_points: int, camera) -> Prepared:
+    from mjx_iad.execution import Scene, sample_view
+
+    t0 = time.perf_counter()
+    seed = object_seed(row["id"], cfg.seed)
+    xml = model_path(bench, row)
+    try:
+        scene = Scene(xml, sample_view(row["id"], cfg.seed, camera), camera, cfg.execution)
+    except InputError:
+        raise
+    except Exception as e:  # a broken model file: name it
+        raise InputError(
+            xml,
+            None,
+            f"cannot be simulated or rendered ({type(e).__name__}: {e})",
+            "rebuild the benchmark with --convert",
+        ) from None
+    try:
+        cloud = scene.cloud(num_points, seed)
+    except ValueError as e:
+        scene.close()
+        raise InputError(xml, None, str(e), "check the object's size and the camera distance") from None
+    return Prepared(row, scene, cloud, seed, time.perf_counter() - t0)
+
+
+def _identity_motion() -> np.ndarray:
+    return np.eye(4)
+
+
+class _Observer:
+    """Observed motion per action of one part: flow (tracked region) or the simulator's true motion.
+
+    With several frames per action (``ExecutionConfig.frames_per_action``) the flow motion is the
+    product of the motions between consecutive frames, each fitted in the region tracked so far.
+    """
+
+    def __init__(self, scene, cfg: LoopConfig, points_c: np.ndarray):
+        self.scene, self.cfg, self.points = scene, cfg, points_c
+        self.acc = np.eye(4)
+
+    def __call__(self, action) -> np.ndarray:
+        from mjx_iad.execution import region_mask
+        from mjx_iad.observe import flow
+
+        scene, cfg = self.scene, self.cfg
+        if action.link is None and not action.detached:  # nothing was held: nothing moved
+            motion = _identity_motion()
+        elif cfg.observed == "true":
+            motion = flow.true_motion(
+                scene.model, action.qpos_before, action.qpos_after, action.contact.body, action.frame_before
+            ).transform
+        else:
+            motion = np.eye(4)
+            frames = action.frames or [action.frame_before, action.frame_after]
+            for before, after in zip(frames[:-1], frames[1:], strict=True):
+                mask = None
+                if cfg.flow_region == "tracked":
+                    acc = motion @ self.acc
+                    mask = region_mask(
+                        self.points @ acc[:3, :3].T + acc[:3, 3], before, scene.camera, dilate=1
+                    )
+                motion = flow.observed_motion(before, after, scene.camera, mask, cfg.flow).transform @ motion
+        self.acc = motion @ self.acc
+        return motion
+
+
+def _subset(points: np.ndarray, n: int, seed: int) -> np.ndarray:
+    if len(points) <= n:
+        return points
+    return points[np.sort(np.random.default_rng(seed).choice(len(points), n, replace=False))]
+
+
+def _score_part(points: np.ndarray, anticipated: np.ndarray, observed: np.ndarray, max_steps: int) -> dict:
+    from mjx_iad import scoring
+
+    by_steps = scoring.scores_by_steps(points, anticipated, observed, max_steps)
+    rel = scoring.trajectory_score(points, anticipated, observed, relative=True)
+    return {"score": float(by_steps[-1]), "score_relative": float(rel), "score_by_steps": by_steps.tolist()}
+
+
+def _link_of_body(scene, body_index: np.ndarray) -> list[str | None]:
+    """Movable-part link per cloud body index (MuJoCo id - 1); None for static bodies and background."""
+    out = []
+    for b in body_index:
+        part = scene.part_of_body[int(b) + 1] if 0 <= int(b) + 1 < len(scene.part_of_body) else -1
+        out.append(scene.model.body(int(part)).name if part > 0 else None)
+    return out
+
+
+def majority_link(scene, body_index: np.ndarray) -> str | None:
+    """The movable part most of these cloud points show (None if most are static)."""
+    links = _link_of_body(scene, body_index)
+    if not links:
+        return None
+    values, counts = np.unique(np.array([x or "" for x in links], dtype=object), return_counts=True)
+    best = values[np.argmax(counts)]
+    return best or None
+
+
+def run_ours(prep: Prepared, plan, cfg: LoopConfig) -> tuple[list[dict], list]:
+    """Execute a plan on the test object: per predicted part its scores, link and actions."""
+    scene, cloud = prep.scene, prep.cloud
+    body = np.asarray(cloud.body)
+    parts, actions = [], []
+    for part in plan.parts:
+        link = majority_link(scene, body[part.mask])
+        points = _subset(part.start_xyz[part.mask], cfg.trajectory_points, prep.seed)
+        observer = _Observer(scene, cfg, points)
+        observed, anticipated = [], []
+        for step in part.steps:
+            action = scene.act(step.position, step.direction)
+            observed.append(observer(action))
+            anticipated.append(step.transform)
+            actions.append(_action_record(action, link, step.phase, step))
+        rec = {
+            "link": link,
+            "steps": len(part.steps),
+            "phases": [s.phase for s in part.steps],
+            "mask_points": int(part.mask.sum()),
+            "trajectory": _trajectory_record(points, np.stack(anticipated), np.stack(observed)),
+        }
+        rec.update(_score_part(points, np.stack(anticipated), np.stack(observed), cfg.anticipation.max_steps))
+        parts.append(rec)
+    return parts, actions
+
+
+def _action_record(action, target: str | None, phase: str, step=None) -> dict:
+    """What one executed action did (world frame); with the plan's step, what was anticipated (camera frame)."""
+    rec = {
+        "target": target,
+        "phase": phase,
+        "link": action.link,
+        "success": bool(action.success),
+        "detached": bool(action.detached),
+        "displacement": float(action.displacement),
+        "end_state": bool(action.end_state),
+        "void": action.contact.pixel is None,
+        "position_w": np.round(action.contact.position, 5).tolist(),
+        "direction_w": np.round(action.direction, 5).tolist(),
+        "planned_position_c": np.round(action.planned_position, 5).tolist(),
+    }
+    if step is not None:
+        rec.update(
+            confidence=step.confidence,
+            end_probability=step.end_probability,
+            movability=step.movability,
+            candidates_kept=step.candidates_kept,
+            clusters=step.clusters,
+        )
+    return rec
+
+
+def _trajectory_record(points: np.ndarray, anticipated: np.ndarray, observed: np.ndarray) -> dict:
+    """The part's centroid under the anticipated and observed motions (camera frame), for figures."""
+    from mjx_iad import scoring
+
+    c = points.mean(axis=0, keepdims=True)
+    a = scoring.trajectory(c, anticipated)[:, 0]
+    o = scoring.trajectory(c, observed)[:, 0]
+    return {
+        "start": c[0].round(5).tolist(),
+        "anticipated": a.round(5).tolist(),
+        "observed": o.round(5).tolist(),
+    }
+
+
+# -- the twin-based methods --------------------------------------------------------------------
+
+
+def _part_pixels(scene, frame, body: int) -> np.ndarray:
+    """(K, 2) (row, col) of ``frame``'s pixels showing ``body`` or a body moving with it."""
+    shows = np.zeros(scene.model.nbody + 1, bool)
+    shows[:-1] = scene.part_of_body == body
+    return np.argwhere(shows[frame.body])
+
+
+def _kinematic_action(twin, body: int, sign: float, rng: np.random.Generator, cfg: LoopConfig):
+    """Oracle action on the twin's current frame: (p camera, u camera) or None if the part is not visible."""
+    import mujoco
+
+    from mjx_iad.observe.depth import backproject
+
+    pix = _part_pixels(twin, twin.frame, body)
+    if len(pix) == 0:
+        return None
+    pts_c = backproject(twin.frame.depth, twin.camera)[pix[:, 0], pix[:, 1]]  # (K, 3)
+    pts_w = pts_c @ twin.r_wc.T + twin.eye
+    m, d = twin.model, twin.data
+    twin._kinematics(twin.qpos)
+    mujoco.mj_comPos(m, d)
+    j = twin.primary_joint(body)
+    dof = m.jnt_dofadr[j]
+    jac = np.zeros((3, m.nv))
+    vel = np.empty((len(pts_w), 3))
+    for i, p in enumerate(pts_w):
+        mujoco.mj_jac(m, d, jac, None, p, body)
+        vel[i] = jac[:, dof]
+    lever = np.linalg.norm(vel, axis=1)
+    lo, hi = np.quantile(lever, cfg.lever_band)
+    good = np.flatnonzero((lever >= lo - 1e-12) & (lever <= hi + 1e-12))
+    if lever[good].max() < 1e-9:
+        return None
+    k = int(rng.choice(good))
+    u_w = sign * vel[k] / lever[k]
+    return pts_c[k], u_w @ twin.r_wc
+
+
+def _random_action(twin, body: int, rng: np.random.Generator):
+    from mjx_iad.observe.depth import backproject
+
+    pix = _part_pixels(twin, twin.frame, body)
+    if len(pix) == 0:
+        return None
+    r, c = pix[rng.integers(len(pix))]
+    u = rng.normal(size=3)
+    return backproject(twin.frame.depth, twin.camera)[r, c], u / np.linalg.norm(u)
+
+
+def _opening_sign(twin, body: int) -> float:
+    """+1 if the part opens towards larger joint values from where it is (the farther end of its range)."""
+    (lo, hi), limited = twin.joint_range(body)
+    if not limited:
+        return 1.0
+    q = twin.joint_value(body)
+    return 1.0 if hi - q >= q - lo else -1.0
+
+
+def run_twin(prep: Prepared, twin, cfg: LoopConfig) -> tuple[list[dict], list]:
+    """Oracle / random: actions chosen on the normal twin, anticipated by simulating it, executed on the object."""
+    scene, cloud = prep.scene, prep.cloud
+    rng = np.random.default_rng(prep.seed)
+    links = _link_of_body(scene, np.asarray(cloud.body))
+    parts, actions = [], []
+    tol = cfg.anticipation
+    from mjx_iad.sim.outcome import OutcomeConfig
+
+    end_tol = OutcomeConfig().end_state_tolerance
+    for row_part in prep.row["parts"]:
+        link = row_part["link"]
+        try:
+            body_t, body_s = twin.model.body(link).id, scene.model.body(link).id
+        except KeyError:
+            continue
+        del body_s
+        mask = np.array([x == link for x in links])
+        if not mask.any():
+            continue  # not visible in S_0: not examined
+        points = _subset(np.asarray(cloud.xyz)[mask].astype(np.float64), cfg.trajectory_points, prep.seed)
+        observer = _Observer(scene, cfg, points)
+        anticipated, observed, phases = [], [], []
+        phase, sign, overshoots = "forward", _opening_sign(twin, body_t), 0
+        (lo, hi), limited = twin.joint_range(body_t)
+        span = (hi - lo) if limited else 2 * np.pi
+        while len(anticipated) < tol.max_steps:
+            if cfg.method == "random":
+                act = _random_action(twin, body_t, rng)
+            else:
+                act = _kinematic_action(twin, body_t, sign, rng, cfg)
+            if act is None:
+                break
+            p_c, u_c = act
+            twin_action = twin.act(p_c, u_c, keep_frames=False)
+            anticipated.append(twin_action.true_motion[link] if twin_action.link else np.eye(4))
+            action = scene.act(p_c, u_c)
+            observed.append(observer(action))
+            actions.append(_action_record(action, link, phase))
+            phases.append(phase)
+            if cfg.method == "random":
+                continue
+            q = twin.joint_value(body_t)
+            at_end = limited and (
+                (sign > 0 and hi - q <= end_tol * span) or (sign < 0 and q - lo <= end_tol * span)
+            )
+            stalled = twin_action.displacement < 1e-3
+            if phase == "forward" and (at_end or stalled):
+                if tol.overshoot_steps:
+                    phase = "overshoot"
+                elif tol.reversal:
+                    phase, sign = "reverse", -sign
+                else:
+                    break
+            elif phase == "overshoot":
+                overshoots += 1
+                if overshoots >= tol.overshoot_steps:
+                    if not tol.reversal:
+                        break
+                    phase, sign = "reverse", -sign
+            elif phase == "reverse" and (at_end or stalled):
+                break
+        if not anticipated:
+            continue
+        rec = {
+            "link": link,
+            "steps": len(anticipated),
+            "phases": phases,
+            "mask_points": int(mask.sum()),
+            "trajectory": _trajectory_record(points, np.stack(anticipated), np.stack(observed)),
+        }
+        rec.update(_score_part(points, np.stack(anticipated), np.stack(observed), tol.max_steps))
+        parts.append(rec)
+    return parts, actions
+
+
+# -- results ----------------------------------------------------------------------------------
+
+
+def part_rows(prep: Prepared, parts: list[dict], psr_by_link: dict[str, float], max_steps: int) -> list[dict]:
+    """One row per ground-truth movable part of the manifest (see the module doc for the mapping)."""
+    row = prep.row
+    out = []
+    for p in row["parts"]:
+        mine = [q for q in parts if q["link"] == p["link"]]
+        an = p.get("anomaly")
+        rec = {
+            "part": p["link"],
+            "label": int(an is not None),
+            "anomaly_type": an["type"] if an else "",
+            "severity": an["severity"] if an else None,
+            "examined": bool(mine),
+            "steps": int(sum(q["steps"] for q in mine)),
+            "psr": psr_by_link.get(p["link"], float("nan")),
+        }
+        if mine:
+            rec["score"] = max(q["score"] for q in mine)
+            rec["score_relative"] = max(q["score_relative"] for q in mine)
+            rec["score_by_steps"] = np.max(np.stack([q["score_by_steps"] for q in mine]), axis=0).tolist()
+        else:
+            rec["score"], rec["score_relative"], rec["score_by_steps"] = 0.0, 0.0, [0.0] * max_steps
+        out.append(rec)
+    return out
+
+
+def _psr(scene, trace: list[np.ndarray], links: list[str]) -> dict[str, float]:
+    from mjx_iad import scoring
+
+    out = {}
+    for link in links:
+        try:
+            body = scene.model.body(link).id
+        except KeyError:
+            continue
+        (lo, hi), limited = scene.joint_range(body)
+        q = [scene.joint_value(body, qpos) for qpos in trace]
+        out[link] = scoring.part_success(np.array(q), np.array([lo, hi]), limited)
+    return out
+
+
+def finish(
+    prep: Prepared, parts: list[dict], actions: list, trace: list[np.ndarray], cfg: LoopConfig, extra: dict
+) -> dict:
+    row = prep.row
+    psr = _psr(prep.scene, trace, [p["link"] for p in row["parts"]])
+    seconds = prep.seconds_prepare + extra.get("seconds_anticipation", 0.0) + extra["seconds_execution"]
+    return {
+        "id": row["id"],
+        "category": row["category"],
+        "split": row["split"],
+        "method": cfg.method,
+        "observed": cfg.observed,
+        "seconds": seconds,
+        "seconds_prepare": prep.seconds_prepare,
+        "view": [prep.scene.azimuth, prep.scene.altitude],
+        "parts": part_rows(prep, parts, psr, cfg.anticipation.max_steps),
+        "predicted_parts": parts,
+        "actions": actions,
+        **extra,
+    }
+
+
+def evaluate_objects(
+    bench: Path,
+    rows: list[dict],
+    cfg: LoopConfig,
+    prior=None,
+    rows_by_id=None,
+    cache: Path | None = None,
+    out: Path | None = None,
+) -> list[dict]:
+    """Evaluate ``rows`` (anticipation batched over them for ``ours``); one result dict per row.
+
+    A row that fails (missing or broken files) gives ``{"id", "error"}`` and the others go on.
+    """
+    from mjx_iad import anticipation
+    from mjx_iad.execution import Scene
+    from mjx_iad.observe.camera import CameraConfig
+
+    rows_by_id = rows_by_id or {r["id"]: r for r in rows}
+    cache = cache or (out / "twins" if out else Path(".twins"))
+    if prior is not None:
+        camera = prior.engine_config.camera
+        num_points = prior.num_points
+    else:
+        camera, num_points = CameraConfig(), cfg.cloud_points
+    results: dict[str, dict] = {}
+    prepared: list[Prepared] = []
+    for row in rows:
+        try:
+            prepared.append(prepare(bench, row, cfg, num_points, camera))
+        except InputError as e:
+            results[row["id"]] = {"id": row["id"], "error": str(e)}
+    plans, plan_share = [], 0.0
+    if cfg.method == "ours" and prepared:
+        t = time.perf_counter()
+        clouds = [{"xyz": p.cloud.xyz, "rgb": p.cloud.rgb, "normal": p.cloud.normal} for p in prepared]
+        plans = anticipation.anticipate(prior, clouds, [p.seed for p in prepared])
+        plan_share = (time.perf_counter() - t) / len(prepared)  # the batched planning, shared out
+    for i, prep in enumerate(prepared):
+        t_exec = time.perf_counter()
+        twin = None
+        try:
+            if cfg.method == "ours":
+                plan = plans[i]
+                parts, actions = run_ours(prep, plan, cfg)
+                extra = {"stop_reason": plan.stop_reason, "scoring_calls": plan.scoring_calls}
+            else:
+                xml = twin_model(bench, prep.row, rows_by_id, cache)
+                twin = Scene(xml, (prep.scene.azimuth, prep.scene.altitude), prep.scene.camera, cfg.execution)
+                parts, actions = run_twin(prep, twin, cfg)
+                extra = {}
+            extra["seconds_anticipation"] = plan_share
+            extra["seconds_execution"] = time.perf_counter() - t_exec
+            res = finish(prep, parts, actions, prep.scene.qpos_history, cfg, extra)
+            if out is not None:
+                if cfg.figures:
+                    draw_object(
+                        res,
+                        prep.scene.rgb_history[0],
+                        prep.scene.camera,
+                        out / "figures" / f"{res['id']}.png",
+                    )
+                if cfg.video:
+                    write_video(prep.scene.rgb_history, out / "videos" / f"{res['id']}.mp4")
+            results[prep.row["id"]] = res
+        except InputError as e:
+            results[prep.row["id"]] = {"id": prep.row["id"], "error": str(e)}
+        finally:
+            prep.scene.close()
+            if twin is not None:
+                twin.close()
+    return [results[r["id"]] for r in rows]
+
+
+# ---------------------------------------------------------------------------------------------
+# Figures and video
+# ---------------------------------------------------------------------------------------------
+
+
+def draw_object(result: dict, rgb: np.ndarray, camera, path: Path) -> None:
+    """Paper Fig. 4: anticipated (cyan) vs observed (red) trajectories of each part over the first frame."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from mjx_iad.execution import project_points
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    h, w = rgb.shape[:2]
+    fig, ax = plt.subplots(figsize=(w / 50, h / 50), dpi=100)
+    ax.imshow(rgb)
+    labels = {p["part"]: p for p in result["parts"]}
+    for part in result["predicted_parts"]:
+        tr = part["trajectory"]
+        for key, colour in (("anticipated", "cyan"), ("observed", "red")):
+            pts = np.array([tr["start"]] + tr[key])
+            uv = project_points(pts, camera)
+            ax.plot(uv[:, 0], uv[:, 1], "-o", color=colour, ms=2, lw=1.5)
+        gt = labels.get(part["link"])
+        tag = f"{part['link']} {'A' if gt and gt['label'] else 'N'} {part['score']:.3f}"
+        uv0 = project_points(np.array([tr["start"]]), camera)[0]
+        ax.text(uv0[0], uv0[1], tag, color="yellow", fontsize=6)
+    ax.set_title(f"{result['id']} ({result['method']}): cyan anticipated, red observed", fontsize=7)
+    ax.axis("off")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def write_video(frames: list[np.ndarray], path: Path, fps: float = 2.0) -> None:
+    """MP4 (mp4v) of the RGB frames: before the first action and after each action."""
+    import cv2
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    h, w = frames[0].shape[:2]
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
+    try:
+        for f in frames:
+            writer.write(cv2.cvtColor(np.ascontiguousarray(f), cv2.COLOR_RGB2BGR))
+    finally:
+        writer.release()
+
+
+# ---------------------------------------------------------------------------------------------
+# The benchmark run: workers, resume, aggregation
+# ---------------------------------------------------------------------------------------------
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def result_path(out: Path, object_id: str) -> Path:
+    return out / "objects" / f"{object_id}.json"
+
+
+def load_result(out: Path, object_id: str) -> dict | None:
+    path = result_path(out, object_id)
+    if not path.is_file():
+        return None
+    try:
+        res = json.loads(path.read_text())
+    except json.JSONDecodeError:
+        return None  # a torn file from a kill: recompute
+    return res if "parts" in res else None
+
+
+_WORKER: dict = {}
+
+
+def compilation_cache_dir() -> Path:
+    """JAX's persistent compilation cache (``$MJX_IAD_CACHE/jax``, default ~/.cache/mjx_iad/jax): a worker
+    that finds the scoring functions compiled starts in seconds instead of a minute."""
+    return Path(os.environ.get("MJX_IAD_CACHE", Path.home() / ".cache" / "mjx_iad")) / "jax"
+
+
+def _init_worker(bench: str, cfg_json: str, checkpoint: str | None, out: str, threads: int | None) -> None:
+    if threads:
+        os.environ["XLA_FLAGS"] = (
+            os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false "
+            "intra_op_parallelism_threads=1"
+        ).strip()
+    os.environ.setdefault("JAX_PLATFORMS", "cpu")
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", str(compilation_cache_dir()))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    from mjx_iad.anticipation import Prior
+
+    cfg = config_from_json(cfg_json)
+    _WORKER.update(
+        bench=Path(bench),
+        cfg=cfg,
+        out=Path(out),
+        prior=Prior.load(checkpoint, cfg.anticipation) if cfg.method == "ours" else None,
+    )
+    from mjx_iad.benchmark import read_manifest
+
+    _WORKER["rows_by_id"] = {r["id"]: r for r in read_manifest(bench)}
+
+
+def _work(rows: list[dict]) -> list[dict]:
+    w = _WORKER
+    results = evaluate_objects(
+        w["bench"], rows, w["cfg"], w["prior"], w["rows_by_id"], w["out"] / "twins", w["out"]
+    )
+    for res in results:
+        if "error" not in res:
+            _atomic_write(result_path(w["out"], res["id"]), json.dumps(res, default=float) + "\n")
+    return results
+
+
+def config_from_json(text: str) -> LoopConfig:
+    from mjx_iad.model.checkpoint import config_from_dict
+
+    return config_from_dict(LoopConfig, json.loads(text))
+
+
+def run_benchmark(
+    bench: str | Path,
+    out: str | Path,
+    cfg: LoopConfig,
+    checkpoint: str | Path | None = None,
+    split: str = "all",
+    limit: int | None = None,
+    workers: int = 1,
+    batch: int = 1,
+    progress: bool = True,
+    log=print,
+) -> dict:
+    """Evaluate a benchmark into ``out`` (resumable); returns the summary (also written to OUT/summary.json)."""
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import get_context
+
+    from mjx_iad.benchmark import read_manifest
+
+    bench, out = Path(bench), Path(out)
+    rows = select_rows(read_manifest(bench), split, limit)
+    if not rows:
+        raise InputError(
+            bench / "manifest.jsonl",
+            None,
+            f"no test objects in split '{split}'",
+            "build the benchmark with test splits or pick another --split",
+        )
+    ckpt = None
+    if cfg.method == "ours":
+        ckpt = Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT
+        from mjx_iad.model import checkpoint as checkpoint_module
+
+        checkpoint_module.load(ckpt)  # fail early, with the bundle's own message, if it is missing or broken
+    run = {
+        "config": cfg.to_dict(),
+        "checkpoint": str(ckpt.resolve()) if ckpt else None,
+        "bench": str(bench.resolve()),
+    }
+    run_file = out / "run.json"
+    # Compare as JSON (tuples read back as lists); output-only switches do not change results.
+    keyed = {k: v for k, v in json.loads(json.dumps(run["config"])).items() if k not in ("video", "figures")}
+    if run_file.is_file():
+        old = json.loads(run_file.read_text())
+        if {k: v for k, v in old["config"].items() if k not in ("video", "figures")} != keyed or old.get(
+            "checkpoint"
+        ) != run["checkpoint"]:
+            raise InputError(
+                run_file,
+                None,
+                "OUT holds results of another configuration (method, observed mode, "
+                "checkpoint or settings differ)",
+                "pass a new --out, or delete OUT to start over",
+            )
+    out.mkdir(parents=True, exist_ok=True)
+    _atomic_write(run_file, json.dumps(run, indent=1, default=str) + "\n")
+    todo = [r for r in rows if load_result(out, r["id"]) is None]
+    log(
+        f"{len(rows)} objects, {len(rows) - len(todo)} already done, {len(todo)} to evaluate ({cfg.method}, "
+        f"observed {cfg.observed}, {workers} worker(s))"
+    )
+    errors: dict[str, str] = {}
+    if todo:
+        chunks = [todo[i : i + batch] for i in range(0, len(todo), batch)]
+        args = (
+            str(bench),
+            json.dumps(cfg.to_dict()),
+            str(ckpt) if ckpt else None,
+            str(out),
+            1 if workers > 1 else None,
+        )
+        bar = _progress(len(todo), progress)
+        if workers <= 1:
+            _init_worker(*args)
+            for chunk in chunks:
+                for res in _work(chunk):
+                    _note(res, errors, bar, log)
+        else:
+            with ProcessPoolExecutor(
+                workers, mp_context=get_context("spawn"), initializer=_init_worker, initargs=args
+            ) as ex:
+                from concurrent.futures import as_completed
+
+                for fut in as_completed([ex.submit(_work, c) for c in chunks]):
+                    for res in fut.result():
+                        _note(res, errors, bar, log)
+        bar.close()
+    results = [r for r in (load_result(out, row["id"]) for row in rows) if r is not None]
+    _atomic_write(out / "errors.json", json.dumps(errors, indent=1) + "\n")
+    summary = aggregate(results, cfg, errors)
+    write_outputs(out, results, summary)
+    return summary
+
+
+def _progress(total: int, enabled: bool):
+    from tqdm import tqdm
+
+    return tqdm(total=total, disable=not enabled, unit="obj", desc="evaluate", dynamic_ncols=True)
+
+
+def _note(res: dict, errors: dict, bar, log) -> None:
+    if "error" in res:
+        errors[res["id"]] = res["error"]
+        import sys
+
+        print(f"evaluate: error: {res['id']}: {res['error']}", file=sys.stderr)
+    bar.update(1)
+
+
+# ---------------------------------------------------------------------------------------------
+# Aggregation
+# ---------------------------------------------------------------------------------------------
+
+CSV_COLUMNS = (
+    "object_id",
+    "category",
+    "split",
+    "part",
+    "anomaly_type",
+    "severity",
+    "label",
+    "score",
+    "steps",
+)
+
+
+def score_table(results: list[dict]) -> list[dict]:
+    rows = []
+    for res in results:
+        for p in res["parts"]:
+            rows.append(
+                {
+                    "object_id": res["id"],
+                    "category": res["category"],
+                    "split": res["split"],
+                    "part": p["part"],
+                    "anomaly_type": p["anomaly_type"],
+                    "severity": p["severity"],
+                    "label": p["label"],
+                    "score": p["score"],
+                    "steps": p["steps"],
+                    "score_relative": p["score_relative"],
+                    "score_by_steps": p["score_by_steps"],
+                    "examined": p["examined"],
+                    "psr": p["psr"],
+                }
+            )
+    return rows
+
+
+def _percent(x: float) -> float | None:
+    return None if x is None or not np.isfinite(x) else round(100.0 * x, 2)
+
+
+def aggregate(results: list[dict], cfg: LoopConfig, errors: dict | None = None) -> dict:
+    """summary.json: AUROC (percent) per split (mean over categories), per category, type and severity."""
+    import warnings
+
+    from mjx_iad import scoring
+
+    rows = score_table(results)
+    out: dict = {
+        "method": cfg.method,
+        "observed": cfg.observed,
+        "objects": len(results),
+        "errors": len(errors or {}),
+        "parts": len(rows),
+    }
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        per_split, per_cat, pooled, relative, by_steps = {}, {}, {}, {}, {}
+        for split in ("test_seen", "test_unseen"):
+            sel = [r for r in rows if r["split"] == split]
+            if not sel:
+                continue
+            y = [r["label"] for r in sel]
+            cats = scoring.grouped_auroc(y, [r["score"] for r in sel], [r["category"] for r in sel])
+            per_cat.update({c: _percent(v) for c, v in cats.items()})
+            per_split[split] = _percent(scoring.mean_auroc(cats))
+            pooled[split] = _percent(scoring.auroc(y, [r["score"] for r in sel]))
+            rel = scoring.grouped_auroc(y, [r["score_relative"] for r in sel], [r["category"] for r in sel])
+            relative[split] = _percent(scoring.mean_auroc(rel))
+            steps = np.array([r["score_by_steps"] for r in sel])
+            by_steps[split] = [_percent(v) for v in scoring.auroc_vs_steps(y, steps)]
+        y = [r["label"] for r in rows]
+        s = [r["score"] for r in rows]
+        per_type = scoring.grouped_auroc(
+            y, s, [r["anomaly_type"] or None for r in rows], shared_negatives=True
+        )
+        per_type_rel = scoring.grouped_auroc(
+            y,
+            [r["score_relative"] for r in rows],
+            [r["anomaly_type"] or None for r in rows],
+            shared_negatives=True,
+        )
+        per_sev = scoring.grouped_auroc(
+            y, s, scoring.severity_bins([r["severity"] for r in rows]), shared_negatives=True
+        )
+    out["auroc"] = {
+        "test_seen": per_split.get("test_seen"),
+        "test_unseen": per_split.get("test_unseen"),
+        "per_category": per_cat,
+        "per_type": {k: _percent(v) for k, v in per_type.items()},
+        "per_severity": {k: _percent(v) for k, v in per_sev.items()},
+        "per_type_relative_score": {k: _percent(v) for k, v in per_type_rel.items()},
+        "pooled": pooled,
+        "relative_score": relative,
+        "vs_steps": by_steps,
+    }
+    actions = [a for res in results for a in res["actions"]]
+    normal_actions = [
+        a for res in results if not any(p["label"] for p in res["parts"]) for a in res["actions"]
+    ]
+    out["asr"] = _percent(scoring.asr([a["success"] for a in normal_actions]))
+    out["psr"] = _percent(
+        scoring.psr(
+            [
+                p["psr"]
+                for p in rows
+                if p["label"] == 0 and not any(q["label"] for q in _parts_of(results, p["object_id"]))
+            ]
+        )
+    )
+    out["asr_all"] = _percent(scoring.asr([a["success"] for a in actions]))
+    out["psr_all"] = _percent(scoring.psr([p["psr"] for p in rows]))
+    out["detached"] = _percent(float(np.mean([a["detached"] for a in actions])) if actions else float("nan"))
+    out["examined_fraction"] = round(float(np.mean([r["examined"] for r in rows])), 4) if rows else None
+    secs = [res["seconds"] for res in results]
+    out["seconds_per_object"] = round(float(np.median(secs)), 3) if secs else None
+    out["seconds_per_object_mean"] = round(float(np.mean(secs)), 3) if secs else None
+    out["steps_per_object"] = (
+        round(float(np.mean([len(res["actions"]) for res in results])), 2) if results else None
+    )
+    return out
+
+
+def _parts_of(results: list[dict], object_id: str) -> list[dict]:
+    for res in results:
+        if res["id"] == object_id:
+            return res["parts"]
+    return []
+
+
+def write_outputs(out: Path, results: list[dict], summary: dict) -> None:
+    import csv
+    import io
+
+    rows = score_table(results)
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=CSV_COLUMNS, extrasaction="ignore", lineterminator="\n")
+    writer.writeheader()
+    for r in rows:
+        writer.writerow(
+            {**r, "severity": "" if r["severity"] is None else r["severity"], "score": f"{r['score']:.6f}"}
+        )
+    _atomic_write(out / "scores.csv", buf.getvalue())
+    _atomic_write(out / "summary.json", json.dumps(summary, indent=1, default=float) + "\n")
+    _atomic_write(out / "table.md", table_markdown(summary))
+    plot_roc(rows, out / "roc.png")
+    plot_steps(summary, out / "auroc_vs_steps.png")
+
+
+def table_markdown(summary: dict) -> str:
+    a = summary["auroc"]
+
+    def f(x):
+        return "n/a" if x is None else f"{x:.1f}"
+
+    lines = [
+        f"# Interactive anomaly detection: {summary['method']} (observed motion: {summary['observed']})",
+        "",
+        "The benchmark is the project's PROCEDURAL stand-in for PartNet-IAD (procedural PartNet-Mobility-style "
+        "objects and injected anomalies, `mjx_iad.benchmark`), not the paper's unpublished PartNet-IAD: numbers "
+        "are not comparable with the paper's Table 1 (86.1 / 83.9).",
+        "",
+        "| AUROC (%) | test_seen | test_unseen |",
+        "|---|---|---|",
+        f"| mean over categories | {f(a['test_seen'])} | {f(a['test_unseen'])} |",
+        f"| pooled over parts | {f(a['pooled'].get('test_seen'))} | {f(a['pooled'].get('test_unseen'))} |",
+        f"| score relative to anticipated travel | {f(a['relative_score'].get('test_seen'))} | "
+        f"{f(a['relative_score'].get('test_unseen'))} |",
+        "",
+        f"ASR {f(summary['asr'])} %, PSR {f(summary['psr'])} % (normal objects); over all objects ASR "
+        f"{f(summary['asr_all'])} %, PSR {f(summary['psr_all'])} %; cup detached in {f(summary['detached'])} % of "
+        f"actions. {summary['objects']} objects ({summary['errors']} failed), {summary['parts']} parts, "
+        f"{summary['examined_fraction']} of the parts examined, {summary['steps_per_object']} actions per object, "
+        f"{summary['seconds_per_object']} s per object (median).",
+        "",
+        "| category | AUROC (%) |",
+        "|---|---|",
+        *[f"| {c} | {f(v)} |" for c, v in sorted(a["per_category"].items())],
+        "",
+        "| anomaly type | AUROC (%) vs all normal parts |",
+        "|---|---|",
+        *[f"| {t} | {f(v)} |" for t, v in sorted(a["per_type"].items())],
+        "",
+        "| severity | AUROC (%) vs all normal parts |",
+        "|---|---|",
+        *[f"| {t} | {f(v)} |" for t, v in sorted(a["per_severity"].items())],
+        "",
+        "Categories with parts of one class only have no AUROC (n/a) and are left out of the means.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def plot_roc(rows: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from sklearn.metrics import roc_curve
+
+    fig, ax = plt.subplots(figsize=(4, 4))
+    for split in ("test_seen", "test_unseen"):
+        sel = [r for r in rows if r["split"] == split]
+        y = [r["label"] for r in sel]
+        if len(set(y)) < 2:
+            continue
+        fpr, tpr, _ = roc_curve(y, [r["score"] for r in sel])
+        ax.plot(fpr, tpr, label=split)
+    ax.plot([0, 1], [0, 1], "k:", lw=0.8)
+    ax.set_xlabel("false positive rate")
+    ax.set_ylabel("true positive rate")
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend()
+    ax.set_title("ROC over parts (pooled)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_steps(summary: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(4.5, 3.2))
+    for split, values in summary["auroc"]["vs_steps"].items():
+        v = np.array([np.nan if x is None else x for x in values], float)
+        ax.plot(np.arange(1, len(v) + 1), v, "-o", ms=3, label=split)
+    ax.set_xlabel("interaction steps per part")
+    ax.set_ylabel("AUROC (%)")
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend()
+    ax.set_title("AUROC vs interaction steps (paper Fig. 5)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+# ---------------------------------------------------------------------------------------------
+# The random-action ASR report (earlier releases; ``evaluate.py`` without --bench)
+# ---------------------------------------------------------------------------------------------
 
 
 @dataclass(frozen=True)

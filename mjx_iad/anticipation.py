@@ -1,0 +1,705 @@
+"""Long-term normal-motion anticipation with the motion prior (paper, section 3.3).
+
+Given the first observation S_0 of an object (a camera-frame point cloud), plan a sequence of atomic
+actions per part and anticipate the normal motion of each, without touching the object:
+
+- **Part memory.** ``examined`` (the paper's B, (N,) bool) marks points of parts already examined;
+  ``current`` (B+) the part being examined. A part starts with ``current = ~examined``; after each
+  step ``current`` is the predicted mask of the chosen action (mask logits > 0, restricted to
+  ``~examined``, always holding the action point). When the part is done,
+  ``examined |= union of its step masks``.
+- **Candidates.** ``first_points`` (1000) points drawn from ``current`` at a part's first step,
+  ``later_points`` (250) after (slot 0 then holds the previous action's point, which moved with the
+  part), times ``directions`` (128) unit directions: a Fibonacci sphere, rotated once per object by a
+  seeded random rotation. :meth:`Prior.score` draws the points and runs the backbone ONCE per state
+  and the motion head over all candidates in one jitted call (leading object axis: several objects
+  are scored together). Static shapes: the two point counts are two compiled variants.
+- **Filtering** (host, :func:`select_action`): drop confidence < ``min_confidence`` (0.1) and
+  candidates predicted not to move (movability < ``min_movability``; the paper's softmax with
+  temperature 0.3 alone barely separates them); DBSCAN (scikit-learn) on the motion features: the unit
+  rotation axis and the unit displacement of p (the local translation t_L), each gated by its
+  magnitude (see :func:`motion_features`); DBSCAN's noise points are dropped. Consistency: after a
+  part's first step, only the clusters whose mean feature lies within ``consistency_cos`` of the
+  previous step's chosen motion (or of its opposite in the reversal phase) are kept.
+- **Choice.** Movability Omega = ||I - T||_F of the 4x4 motion (by default T in the local frame at p
+  of the paper's Eq. 3, ``movability_frame="local"``: the camera-frame T adds (I - R) p with |p| about
+  5 m, which makes any rotation look like a large motion); the action is sampled from
+  softmax(Omega / ``temperature``) over the kept candidates.
+- **State update** (:meth:`Prior.advance`, jitted): the chosen motion moves the predicted mask's
+  points and rotates their normals (flipped to face the camera, as in the training clouds):
+  S_{t+1}. Rendering effects (occlusion, newly visible surfaces) are not predicted.
+- **Phases per part** (issue 10: drive each part to its end states): ``forward`` until the chosen
+  action's end-state probability e > ``end_state_threshold`` or no consistent moving candidate is left;
+  then ``overshoot_steps`` actions *past* the end state (the last point, which moved with the part, and
+  the last direction again: a normal part should not move, an over-travelling one does); then, with
+  ``reversal``, ``reverse`` (consistent with the opposite of the last forward motion) until its end
+  state. At most ``max_steps`` (T_max = 15) actions per part in all.
+- **Next part / stop.** The next part starts from ``~examined``. Planning stops when (a) fewer than
+  ``min_unexamined_fraction`` of the points are unexamined, (b) at a part's first step no candidate
+  among the unexamined points passes the confidence and movability filters and DBSCAN ("no
+  unexamined movable region left"), or (c) ``max_parts`` parts were examined.
+
+Frames: camera (OpenCV: x right, y down, z forward), metres, as the motion prior; :func:`to_world` gives
+the world-frame actions for execution. Output: :class:`Plan` (per part: steps with p, u, predicted
+motion, confidence, end-state probability, mask).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Generator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mjx_iad import geometry
+from mjx_iad.observe.pointcloud import systematic_sample
+
+PHASES = ("forward", "overshoot", "reverse")
+
+
+@dataclass(frozen=True)
+class AnticipationConfig:
+    first_points: int = 1000  # N_p at a part's first step (paper, section 4.2)
+    later_points: int = 250  # N_p after the first step
+    directions: int = 128  # N_u, uniform on the sphere
+    min_confidence: float = 0.1  # candidates below are dropped
+    min_movability: float = 0.02  # ... and those predicted not to move (Omega below; ~2 cm or ~1 degree)
+    dbscan_eps: float = 0.3  # in the motion-feature space (two gated unit vectors)
+    dbscan_min_samples: int = 10  # at least; see dbscan_min_fraction
+    dbscan_min_fraction: float = 0.005  # min_samples = max(dbscan_min_samples, fraction * points clustered)
+    dbscan_max_points: int = 1024  # larger sets: DBSCAN on a random subset, the rest joins via core samples
+    rotation_scale: float = 0.05  # rad: the rotation axis counts fully from this angle on (linear below)
+    translation_scale: float = 0.02  # metres: the same for the displacement of p
+    consistency_cos: float = 0.5  # cluster mean within 60 degrees of the previous motion
+    temperature: float = 0.3  # lambda_T of Eq. 8
+    movability_frame: str = "local"  # "local" (T at p, Eq. 3) or "camera" (the camera-frame T)
+    end_state_threshold: float = 0.5  # e > this ends a phase
+    max_steps: int = 15  # T_max: actions per part over all phases
+    overshoot_steps: int = 1  # actions past the forward end state
+    reversal: bool = True  # then drive the part back to its other end state
+    max_parts: int = 8
+    min_unexamined_fraction: float = 0.02  # stop when fewer points are unexamined
+
+    def __post_init__(self):
+        from converters.errors import InputError
+
+        if self.movability_frame not in ("local", "camera"):
+            raise InputError(
+                None,
+                "AnticipationConfig.movability_frame",
+                f"unknown frame {self.movability_frame!r}",
+                "use 'local' or 'camera'",
+            )
+        if min(self.first_points, self.later_points, self.directions, self.max_steps, self.max_parts) < 1:
+            raise InputError(
+                None,
+                "AnticipationConfig",
+                "point, direction, step and part counts must be >= 1",
+                "use positive counts",
+            )
+
+
+# ---------------------------------------------------------------------------------------------
+# Pure helpers (numpy / jax through xp=)
+# ---------------------------------------------------------------------------------------------
+
+
+def fibonacci_directions(n: int) -> np.ndarray:
+    """(n, 3) unit vectors spread uniformly over the sphere (Fibonacci lattice, equal-area in z)."""
+    i = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * i / n
+    r = np.sqrt(1.0 - z * z)
+    phi = math.pi * (3.0 - math.sqrt(5.0)) * i
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=-1)
+
+
+def random_rotation(rng: np.random.Generator) -> np.ndarray:
+    """(3, 3) rotation uniform on SO(3) (QR of a Gaussian matrix with the sign fixed)."""
+    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+    q = q * np.sign(np.diag(r))
+    return q if np.linalg.det(q) > 0 else -q
+
+
+def movability(rotation, local_translation, transform, frame: str = "local", xp=jnp):
+    """Omega = ||I - T||_F (paper, Eq. 7) of (..., 4, 4) motions.
+
+    ``frame="local"``: T is the motion in the frame centred at p (R_L, t_L of Eq. 3), so
+    Omega^2 = ||I - R||_F^2 + |t_L|^2; ``"camera"``: the camera-frame ``transform`` as given.
+    """
+    if frame == "camera":
+        return xp.sqrt(xp.sum((xp.eye(4) - transform) ** 2, axis=(-2, -1)))
+    return xp.sqrt(xp.sum((xp.eye(3) - rotation) ** 2, axis=(-2, -1)) + xp.sum(local_translation**2, axis=-1))
+
+
+def motion_features(rotation, local_translation, rotation_scale: float, translation_scale: float, xp=jnp):
+    """(..., 6) DBSCAN features of motions: [rotation axis * g(angle), unit t_L * h(|t_L|)].
+
+    The axis (the direction of vee(R - R^T), sign by the right-hand rule, so opening and closing a
+    hinge give opposite axes) and the direction of p's displacement are unit vectors, each gated by
+    min(1, magnitude / scale): a drawer's tiny spurious rotation then adds almost nothing, while two
+    motions that differ only in direction stay far apart. Angles near pi are not expected from one
+    0.18 m action (the axis from vee() is ill-conditioned there).
+    """
+    w = xp.stack(
+        [
+            rotation[..., 2, 1] - rotation[..., 1, 2],
+            rotation[..., 0, 2] - rotation[..., 2, 0],
+            rotation[..., 1, 0] - rotation[..., 0, 1],
+        ],
+        axis=-1,
+    )  # (..., 3) = 2 sin(angle) axis
+    w_norm = xp.sqrt(xp.sum(w * w, axis=-1, keepdims=True))
+    cos = (rotation[..., 0, 0] + rotation[..., 1, 1] + rotation[..., 2, 2] - 1.0) / 2.0
+    angle = xp.arccos(xp.clip(cos, -1.0, 1.0))[..., None]
+    axis = w / xp.maximum(w_norm, 1e-12) * xp.minimum(1.0, angle / rotation_scale)
+    t_norm = xp.sqrt(xp.sum(local_translation**2, axis=-1, keepdims=True))
+    trans = local_translation / xp.maximum(t_norm, 1e-12) * xp.minimum(1.0, t_norm / translation_scale)
+    return xp.concatenate([axis, trans], axis=-1)
+
+
+def dbscan_labels(features: np.ndarray, cfg: AnticipationConfig, rng: np.random.Generator) -> np.ndarray:
+    """(M,) DBSCAN cluster labels of (M, 6) features, -1 for noise (scikit-learn's DBSCAN, euclidean).
+
+    With M <= ``dbscan_max_points`` this IS sklearn's DBSCAN(eps, min_samples) with
+    min_samples = max(dbscan_min_samples, dbscan_min_fraction * M). Larger sets (a part's first step
+    has up to 128k candidates, and DBSCAN's neighbourhood lists grow with density squared) run DBSCAN on
+    a random subset of ``dbscan_max_points``; every other point takes the label of its nearest core
+    sample within eps, else -1: DBSCAN's own rule for border points, with the subset's cores.
+    """
+    from scipy.spatial import cKDTree
+    from sklearn.cluster import DBSCAN
+
+    m = len(features)
+    if m == 0:
+        return np.zeros(0, np.int64)
+    sub = (
+        np.arange(m)
+        if m <= cfg.dbscan_max_points
+        else np.sort(rng.choice(m, cfg.dbscan_max_points, replace=False))
+    )
+    min_samples = max(cfg.dbscan_min_samples, int(math.ceil(cfg.dbscan_min_fraction * len(sub))))
+    db = DBSCAN(eps=cfg.dbscan_eps, min_samples=min_samples).fit(features[sub])
+    if len(sub) == m:
+        return db.labels_.astype(np.int64)
+    labels = np.full(m, -1, np.int64)
+    labels[sub] = db.labels_
+    cores = db.core_sample_indices_
+    if len(cores):
+        dist, nearest = cKDTree(features[sub][cores]).query(
+            features, k=1, distance_upper_bound=cfg.dbscan_eps
+        )
+        hit = np.isfinite(dist)
+        rest = np.ones(m, bool)
+        rest[sub] = False
+        labels[rest & hit] = db.labels_[cores][nearest[rest & hit]]
+    return labels
+
+
+def softmax_probabilities(omega: np.ndarray, temperature: float) -> np.ndarray:
+    """Eq. 8: exp(Omega / T) normalised (stable: the maximum is subtracted first)."""
+    z = (omega - omega.max()) / temperature
+    e = np.exp(z)
+    return e / e.sum()
+
+
+def sample_softmax(omega: np.ndarray, temperature: float, rng: np.random.Generator, size: int | None = None):
+    """Index (or ``size`` indices) drawn with the probabilities of Eq. 8."""
+    return rng.choice(len(omega), size=size, p=softmax_probabilities(omega, temperature))
+
+
+@dataclass
+class Selection:
+    """The chosen candidate of one step (indices into the score grid)."""
+
+    point_slot: int  # index into the candidate points (P,)
+    direction: int  # index into the directions (U,)
+    cluster: int
+    feature: np.ndarray  # (6,) motion feature of the chosen candidate
+    kept: int  # candidates left after all filters
+    passed_confidence: int  # candidates with confidence and movability above the thresholds
+    clusters: int  # DBSCAN clusters found
+
+
+def select_action(
+    confidence: np.ndarray,
+    omega: np.ndarray,
+    features: np.ndarray,
+    reference: np.ndarray | None,
+    cfg: AnticipationConfig,
+    rng: np.random.Generator,
+) -> Selection | None:
+    """Two-stage filtering, consistency and the movability softmax over one state's (P, U) candidates.
+
+    ``reference`` (6,): the motion feature the next motion must agree with (the previous step's, or its
+    opposite for the reversal phase); None at a part's first step. Returns None when nothing is left.
+    """
+    shape = confidence.shape
+    conf, om, feat = confidence.reshape(-1), omega.reshape(-1), features.reshape(-1, features.shape[-1])
+    passed = np.flatnonzero((conf >= cfg.min_confidence) & (om >= cfg.min_movability))
+    if len(passed) == 0:
+        return None
+    labels = dbscan_labels(feat[passed], cfg, rng)
+    clusters = [c for c in np.unique(labels) if c >= 0]
+    if not clusters:
+        return None
+    allowed = clusters
+    if reference is not None:
+        ref = reference / max(np.linalg.norm(reference), 1e-12)
+        allowed = []
+        for c in clusters:
+            mean = feat[passed[labels == c]].mean(axis=0)
+            if mean @ ref >= cfg.consistency_cos * np.linalg.norm(mean):
+                allowed.append(c)
+    keep = np.isin(labels, allowed)
+    if not keep.any():
+        return None
+    idx = passed[keep]
+    k = int(sample_softmax(om[idx], cfg.temperature, rng))
+    flat = int(idx[k])
+    slot, direction = np.unravel_index(flat, shape)
+    return Selection(
+        int(slot),
+        int(direction),
+        int(labels[keep][k]),
+        feat[flat].copy(),
+        int(len(idx)),
+        int(len(passed)),
+        len(clusters),
+    )
+
+
+class PartMemory:
+    """The paper's part memory: B (``examined``) and B+ (``current``) over the N points of S_t."""
+
+    def __init__(self, num_points: int):
+        self.examined = np.zeros(num_points, bool)  # B
+        self.current = np.ones(num_points, bool)  # B+
+        self.part_union = np.zeros(num_points, bool)
+
+    def start_part(self) -> None:
+        """B+ <- 1 - B: a new part may be anywhere not yet examined."""
+        self.current = ~self.examined
+        self.part_union = np.zeros_like(self.examined)
+
+    def update(self, mask: np.ndarray) -> None:
+        """After a step: B+ <- the predicted mask (outside B)."""
+        self.current = mask & ~self.examined
+        self.part_union |= self.current
+
+    def finish_part(self) -> None:
+        """B <- B or (the union of the part's step masks)."""
+        self.examined |= self.part_union
+
+    @property
+    def unexamined_fraction(self) -> float:
+        return float(1.0 - self.examined.mean())
+
+
+# ---------------------------------------------------------------------------------------------
+# The network calls (jitted, leading object axis)
+# ---------------------------------------------------------------------------------------------
+
+
+@jax.tree_util.register_dataclass
+@dataclass
+class Scores:
+    """Motion-prior predictions over a candidate grid: B objects, P points, U directions (camera frame)."""
+
+    features: jax.Array  # (B, N, d) backbone features F of the state (reused by Prior.advance)
+    cloud_index: jax.Array  # (B, P) int32 the candidate points
+    transform: jax.Array  # (B, P, U, 4, 4) T, camera frame (Eq. 3)
+    rotation: jax.Array  # (B, P, U, 3, 3) R_L = R
+    local_translation: jax.Array  # (B, P, U, 3) t_L, metres
+    confidence: jax.Array  # (B, P, U)
+    end_probability: jax.Array  # (B, P, U) sigmoid of the end-state logit
+    movability: jax.Array  # (B, P, U) Omega
+    motion_features: jax.Array  # (B, P, U, 6) see motion_features()
+
+
+def cpu_config(model_cfg):
+    """The model config with float32 compute and XLA attention (bf16 / cuDNN are for the GPU)."""
+    bb = dataclasses.replace(model_cfg.backbone, dtype="float32", attention=None)
+    return dataclasses.replace(model_cfg, backbone=bb)
+
+
+class Prior:
+    """The motion prior's inference calls for anticipation: one jitted scoring call per step and state."""
+
+    def __init__(
+        self,
+        model,
+        params,
+        num_points: int,
+        cfg: AnticipationConfig = AnticipationConfig(),
+        engine_config=None,
+        path: Path | None = None,
+    ):
+        self.model, self.params, self.num_points, self.cfg = model, params, num_points, cfg
+        self.engine_config, self.path = engine_config, path
+        self.score = jax.jit(self._score, static_argnums=(5,))
+        self.advance = jax.jit(self._advance)
+
+    @classmethod
+    def load(cls, path: str | Path, cfg: AnticipationConfig = AnticipationConfig()) -> Prior:
+        """From a bundle written by ``mjx_iad.model.checkpoint.export`` (CPU float32 compute)."""
+        from mjx_iad.model import checkpoint
+        from mjx_iad.model.motion_prior import MotionPrior
+
+        loaded = checkpoint.load(path)
+        model = MotionPrior(cpu_config(loaded.config))
+        return cls(
+            model,
+            loaded.params,
+            loaded.engine_config.cloud.num_points,
+            cfg,
+            loaded.engine_config,
+            loaded.path,
+        )
+
+    def _score(self, params, xyz, features, weights, tracked, num_points: int, keys, directions) -> Scores:
+        """Draw ``num_points`` candidates per object and score them against every direction.
+
+        xyz (B, N, 3), features (B, N, 6) the states; weights (B, N) >= 0 the candidate region (B+);
+        tracked (B,) int32 a point forced into slot 0 (-1: none); keys (B, 2); directions (B, U, 3).
+        """
+        from mjx_iad.model.motion_prior import MotionPrior
+
+        cfg = self.cfg
+        cand = jax.vmap(lambda k, w: systematic_sample(k, w, num_points))(keys, weights)  # (B, P)
+        cand = cand.at[:, 0].set(jnp.where(tracked >= 0, tracked, cand[:, 0]))
+        b, p, u = cand.shape[0], num_points, directions.shape[1]
+        f = self.model.apply({"params": params}, xyz, features, method=MotionPrior.encode)  # (B, N, d)
+        index = jnp.repeat(cand, u, axis=1)  # (B, P * U): point-major
+        position = jnp.take_along_axis(xyz, index[..., None], axis=1)  # (B, P * U, 3)
+        direction = jnp.tile(directions, (1, p, 1))  # (B, P * U, 3)
+        m = self.model.apply({"params": params}, f, index, position, direction, method=MotionPrior.motion)
+        rot = m.rotation.reshape(b, p, u, 3, 3)
+        trans = m.local_translation.reshape(b, p, u, 3)
+        transform = m.transform.reshape(b, p, u, 4, 4)
+        return Scores(
+            features=f,
+            cloud_index=cand,
+            transform=transform,
+            rotation=rot,
+            local_translation=trans,
+            confidence=m.confidence.reshape(b, p, u),
+            end_probability=jax.nn.sigmoid(m.end_state_logit).reshape(b, p, u),
+            movability=movability(rot, trans, transform, cfg.movability_frame),
+            motion_features=motion_features(rot, trans, cfg.rotation_scale, cfg.translation_scale),
+        )
+
+    def _advance(self, params, features, xyz, normal, point, transform, allowed):
+        """Predicted mask of the chosen action and the next state S_{t+1}.
+
+        features (B, N, d) F of S_t; xyz, normal (B, N, 3); point (B,) int32 the action point; transform
+        (B, 4, 4) its predicted motion (camera frame); allowed (B, N) bool the points that may move
+        (not yet examined). Returns mask (B, N) bool (always holding the point), xyz', normal'.
+        """
+        from mjx_iad.model.motion_prior import MotionPrior
+
+        logits = self.model.apply({"params": params}, features, point[:, None], method=MotionPrior.mask)[:, 0]
+        n = xyz.shape[1]
+        is_point = jnp.arange(n)[None, :] == point[:, None]
+        mask = ((logits > 0) & allowed) | is_point  # (B, N)
+        moved = jax.vmap(geometry.apply_transform)(transform, xyz)  # (B, N, 3)
+        turned = jnp.einsum("bij,bnj->bni", transform[:, :3, :3], normal)
+        # Training clouds have normals facing the camera (the origin): keep that after a rotation.
+        turned = jnp.where(jnp.sum(turned * moved, -1, keepdims=True) > 0, -turned, turned)
+        return mask, jnp.where(mask[..., None], moved, xyz), jnp.where(mask[..., None], turned, normal)
+
+
+# ---------------------------------------------------------------------------------------------
+# Planning
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class Step:
+    """One planned action and its anticipated motion (camera frame)."""
+
+    phase: str  # forward | overshoot | reverse
+    cloud_index: int  # the action point in S_t (the same index in every state: points move, indices stay)
+    position: np.ndarray  # (3,) p in S_t
+    normal: np.ndarray  # (3,) the state's normal at p (faces the camera)
+    direction: np.ndarray  # (3,) unit u
+    transform: np.ndarray  # (4, 4) anticipated T
+    rotation: np.ndarray  # (3, 3) R_L
+    local_translation: np.ndarray  # (3,) t_L
+    confidence: float
+    end_probability: float
+    movability: float
+    mask: np.ndarray  # (N,) bool predicted points moving with p
+    candidates_kept: int = 0
+    clusters: int = 0
+
+
+@dataclass
+class PartPlan:
+    index: int
+    start_xyz: np.ndarray  # (N, 3) the state S when the part's examination began
+    steps: list[Step] = field(default_factory=list)
+    mask: np.ndarray | None = None  # (N,) bool union of the step masks (what joined B)
+
+    def transforms(self) -> np.ndarray:
+        """(T, 4, 4) the anticipated per-step motions."""
+        return np.stack([s.transform for s in self.steps]) if self.steps else np.zeros((0, 4, 4))
+
+    def world_actions(self, r_wc: np.ndarray, eye: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(T, 3) p and (T, 3) u of the steps in the world frame of the camera (R_wc, eye)."""
+        if not self.steps:
+            return np.zeros((0, 3)), np.zeros((0, 3))
+        return to_world(
+            np.stack([s.position for s in self.steps]), np.stack([s.direction for s in self.steps]), r_wc, eye
+        )
+
+
+@dataclass
+class Plan:
+    parts: list[PartPlan]
+    stop_reason: str  # "unexamined" | "no_movable_region" | "max_parts"
+    scoring_calls: int  # jitted scoring calls made for this object
+
+
+@dataclass
+class _Request:
+    xyz: np.ndarray  # (N, 3)
+    features: np.ndarray  # (N, 6)
+    weights: np.ndarray  # (N,)
+    tracked: int
+    num_points: int
+    seed: int
+
+
+def _planner(
+    xyz: np.ndarray, rgb: np.ndarray, normal: np.ndarray, cfg: AnticipationConfig, seed: int
+) -> Generator[tuple[str, object], object, Plan]:
+    """The per-object planning logic as a generator: yields ("score", _Request) or ("advance", args) and
+    receives host copies of the results, so a driver can batch several objects' calls."""
+    rng = np.random.default_rng(seed)
+    n = len(xyz)
+    xyz, normal = xyz.astype(np.float32).copy(), normal.astype(np.float32).copy()
+    memory = PartMemory(n)
+    parts: list[PartPlan] = []
+    calls = 0
+    stop = "max_parts"
+    for part_index in range(cfg.max_parts):
+        if memory.unexamined_fraction < cfg.min_unexamined_fraction:
+            stop = "unexamined"
+            break
+        memory.start_part()
+        part = PartPlan(part_index, xyz.copy())
+        phase, reference, last, overshoots = "forward", None, None, 0
+        last_direction_index, forward_feature = 0, np.zeros(6)
+        scores = None
+        while len(part.steps) < cfg.max_steps:
+            if scores is None:
+                first = not part.steps
+                req = _Request(
+                    xyz,
+                    np.concatenate([rgb, normal], -1),
+                    memory.current.astype(np.float32),
+                    -1 if first else last.cloud_index,
+                    cfg.first_points if first else cfg.later_points,
+                    int(rng.integers(2**31)),
+                )
+                scores = yield "score", req
+                calls += 1
+            if phase == "overshoot":
+                sel_slot, sel_dir = 0, last_direction_index
+                feature = scores["motion_features"][0, sel_dir]
+                kept = clusters = 0
+            else:
+                sel = select_action(
+                    scores["confidence"], scores["movability"], scores["motion_features"], reference, cfg, rng
+                )
+                if sel is None:
+                    if phase == "forward" and part.steps:
+                        # Nothing consistent moves any more: treat as the forward end state.
+                        phase, reference = ("overshoot" if cfg.overshoot_steps else "reverse"), None
+                        if phase == "reverse":
+                            if not cfg.reversal:
+                                break
+                            reference = -forward_feature
+                        continue
+                    break
+                sel_slot, sel_dir, feature, kept, clusters = (
+                    sel.point_slot,
+                    sel.direction,
+                    sel.feature,
+                    sel.kept,
+                    sel.clusters,
+                )
+            point = int(scores["cloud_index"][sel_slot])
+            transform = scores["transform"][sel_slot, sel_dir]
+            mask, new_xyz, new_normal = yield "advance", (scores, point, transform, ~memory.examined)
+            step = Step(
+                phase,
+                point,
+                xyz[point].copy(),
+                normal[point].copy(),
+                scores["directions"][sel_dir].copy(),
+                transform.copy(),
+                scores["rotation"][sel_slot, sel_dir].copy(),
+                scores["local_translation"][sel_slot, sel_dir].copy(),
+                float(scores["confidence"][sel_slot, sel_dir]),
+                float(scores["end_probability"][sel_slot, sel_dir]),
+                float(scores["movability"][sel_slot, sel_dir]),
+                mask.copy(),
+                kept,
+                clusters,
+            )
+            part.steps.append(step)
+            memory.update(mask)
+            xyz, normal = new_xyz, new_normal
+            scores = None
+            last, last_direction_index = step, sel_dir
+            ended = step.end_probability > cfg.end_state_threshold
+            if phase == "forward":
+                forward_feature = feature
+                reference = feature
+                if ended:
+                    phase = "overshoot" if cfg.overshoot_steps else "reverse"
+                    if phase == "reverse":
+                        if not cfg.reversal:
+                            break
+                        reference = -forward_feature
+            elif phase == "overshoot":
+                overshoots += 1
+                if overshoots >= cfg.overshoot_steps:
+                    if not cfg.reversal:
+                        break
+                    phase, reference = "reverse", -forward_feature
+            else:  # reverse
+                reference = feature
+                if ended:
+                    break
+        if not part.steps:
+            stop = "no_movable_region"
+            break
+        part.mask = memory.part_union.copy()
+        memory.finish_part()
+        parts.append(part)
+    return Plan(parts, stop, calls)
+
+
+def _host(tree):
+    return jax.tree_util.tree_map(np.asarray, jax.device_get(tree))
+
+
+def anticipate(prior: Prior, clouds: list[dict], seeds: list[int], batch: int | None = None) -> list[Plan]:
+    """Plan every object of ``clouds`` (dicts with camera-frame ``xyz``, ``rgb``, ``normal`` (N, 3) arrays).
+
+    The objects advance in lockstep: each round, all pending scoring calls of the same point count go
+    to the network as ONE batched call (padded to ``batch`` objects, default len(clouds), so the
+    compiled shapes stay fixed), then the mask/state updates likewise.
+    """
+    cfg = prior.cfg
+    batch = batch or len(clouds)
+    base = fibonacci_directions(cfg.directions)
+    directions = [base @ random_rotation(np.random.default_rng([s, 7])).T for s in seeds]  # (U, 3) each
+    gens = [
+        _planner(np.asarray(c["xyz"]), np.asarray(c["rgb"]), np.asarray(c["normal"]), cfg, s)
+        for c, s in zip(clouds, seeds, strict=True)
+    ]
+    plans: list[Plan | None] = [None] * len(gens)
+    pending = {}
+    for i, g in enumerate(gens):
+        pending[i] = next(g)
+    while pending:
+        sends = {}
+        for kind in ("score", "advance"):
+            groups: dict = {}
+            for i, (k, req) in pending.items():
+                if k == kind:
+                    groups.setdefault(req.num_points if kind == "score" else 0, []).append(i)
+            for key, ids in groups.items():
+                for start in range(0, len(ids), batch):
+                    chunk = ids[start : start + batch]
+                    pad = chunk + [chunk[0]] * (batch - len(chunk))
+                    if kind == "score":
+                        out = _score_batch(
+                            prior, [pending[i][1] for i in pad], [directions[i] for i in pad], key
+                        )
+                    else:
+                        out = _advance_batch(prior, [pending[i][1] for i in pad])
+                    for j, i in enumerate(chunk):
+                        sends[i] = out[j]
+        for i, value in sends.items():
+            try:
+                pending[i] = gens[i].send(value)
+            except StopIteration as stop:
+                plans[i] = stop.value
+                del pending[i]
+    return plans
+
+
+def _score_batch(
+    prior: Prior, reqs: list[_Request], directions: list[np.ndarray], num_points: int
+) -> list[dict]:
+    xyz = jnp.asarray(np.stack([r.xyz for r in reqs]), jnp.float32)
+    feats = jnp.asarray(np.stack([r.features for r in reqs]), jnp.float32)
+    weights = jnp.asarray(np.stack([r.weights for r in reqs]), jnp.float32)
+    tracked = jnp.asarray([r.tracked for r in reqs], jnp.int32)
+    keys = jnp.stack([jax.random.PRNGKey(r.seed) for r in reqs])
+    dirs = jnp.asarray(np.stack(directions), jnp.float32)
+    s = prior.score(prior.params, xyz, feats, weights, tracked, num_points, keys, dirs)
+    host = _host(
+        {
+            k: getattr(s, k)
+            for k in (
+                "cloud_index",
+                "transform",
+                "rotation",
+                "local_translation",
+                "confidence",
+                "end_probability",
+                "movability",
+                "motion_features",
+            )
+        }
+    )
+    out = []
+    for j in range(len(reqs)):
+        d = {k: v[j] for k, v in host.items()}
+        d["directions"] = directions[j]
+        d["_features"] = s.features[j]
+        d["_xyz"], d["_normal"] = reqs[j].xyz, reqs[j].features[:, 3:]
+        out.append(d)
+    return out
+
+
+def _advance_batch(prior: Prior, args: list[tuple]) -> list[tuple]:
+    feats = jnp.stack([a[0]["_features"] for a in args])
+    xyz = jnp.asarray(np.stack([a[0]["_xyz"] for a in args]), jnp.float32)
+    normal = jnp.asarray(np.stack([a[0]["_normal"] for a in args]), jnp.float32)
+    point = jnp.asarray([a[1] for a in args], jnp.int32)
+    transform = jnp.asarray(np.stack([a[2] for a in args]), jnp.float32)
+    allowed = jnp.asarray(np.stack([a[3] for a in args]))
+    mask, new_xyz, new_normal = _host(
+        prior.advance(prior.params, feats, xyz, normal, point, transform, allowed)
+    )
+    return [(mask[j], new_xyz[j], new_normal[j]) for j in range(len(args))]
+
+
+# ---------------------------------------------------------------------------------------------
+# Frames
+# ---------------------------------------------------------------------------------------------
+
+
+def to_world(
+    position_c: np.ndarray, direction_c: np.ndarray, r_wc: np.ndarray, eye: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Camera-frame p (..., 3) and u (..., 3) -> world p = R_wc p + eye, u = R_wc u."""
+    return position_c @ r_wc.T + eye, direction_c @ r_wc.T
+
+
+def camera_motion_to_world(transform_c: np.ndarray, r_wc: np.ndarray, eye: np.ndarray) -> np.ndarray:
+    """(..., 4, 4) camera-frame motion -> world frame: C T C^-1 with C = [R_wc, eye]."""
+    c = np.eye(4)
+    c[:3, :3], c[:3, 3] = r_wc, eye
+    return c @ transform_c @ np.linalg.inv(c)

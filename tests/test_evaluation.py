@@ -1,0 +1,369 @@
+"""The interactive AD loop end to end on the two-link cabinet (mjx_iad.evaluation, evaluate.py):
+anomalous drawers score above their normal twin, outputs and their format, resume after a kill, broken
+manifest rows, the mapping of predicted parts to ground-truth parts."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from sklearn.metrics import roc_auc_score
+
+from tests.conftest import ROOT, TWO_LINK
+
+# The test benchmark: the two-link cabinet (drawer link_0, door link_1) and anomalous twins of its drawer.
+VARIANTS = {
+    "pm_cab": None,
+    "pm_cab_t1": ("jammed", "link_0", 1.0, {}),
+    "pm_cab_t2": ("range_limited", "link_0", 0.8, {"end": "open"}),
+}
+
+
+# Quality a shipped prior needs before the loop test with it is meaningful (its model card's validation).
+MIN_MASK_IOU = 0.5
+MAX_CONTACT_ERROR = 0.03  # metres
+
+
+def _row(oid: str, record: dict | None, parts: list[dict]) -> dict:
+    rows = []
+    for p in parts:
+        an = None
+        if record is not None and record["part"] == p["link"]:
+            an = {"type": record["type"], "severity": record["severity"], "params": record["params"]}
+        rows.append({**p, "anomaly": an})
+    return {
+        "id": oid,
+        "split": "test_seen",
+        "category": "StorageFurniture",
+        "source": "partnet",
+        "origin": "cab",
+        "path": f"objects/{oid}",
+        "mjcf": f"mjcf/{oid}",
+        "parts": rows,
+    }
+
+
+@pytest.fixture(scope="module")
+def cabinet_bench(tmp_path_factory) -> Path:
+    """A benchmark folder in the manifest format of mjx_iad.benchmark (real-object rows: the normal twin of
+    ``pm_cab_t*`` is ``pm_cab``)."""
+    import shutil
+
+    from converters.urdf import parse_urdf
+    from converters.urdf2mjcf import convert
+    from mjx_iad import anomalies
+    from mjx_iad.benchmark import part_rows
+
+    root = tmp_path_factory.mktemp("cabinet_bench")
+    parts = part_rows(parse_urdf(TWO_LINK / "mobility.urdf"))
+    rows = []
+    for oid, an in VARIANTS.items():
+        obj = root / "objects" / oid
+        if an is None:
+            shutil.copytree(TWO_LINK, obj)
+            record = None
+        else:
+            record = anomalies.inject(TWO_LINK, obj, an[0], an[1], an[2], **an[3])
+        convert(obj, root / "mjcf" / oid)
+        rows.append(_row(oid, record, parts))
+    (root / "manifest.jsonl").write_text("".join(json.dumps(r, sort_keys=True) + "\n" for r in rows))
+    return root
+
+
+def _scores(out: Path) -> dict[tuple[str, str], dict]:
+    with open(out / "scores.csv") as f:
+        return {(r["object_id"], r["part"]): r for r in csv.DictReader(f)}
+
+
+def _assert_drawers_flagged(out: Path) -> None:
+    s = _scores(out)
+    normal = float(s[("pm_cab", "link_0")]["score"])
+    for oid in ("pm_cab_t1", "pm_cab_t2"):
+        assert float(s[(oid, "link_0")]["score"]) > normal, (oid, s[(oid, "link_0")], normal)
+        assert s[(oid, "link_0")]["label"] == "1" and int(s[(oid, "link_0")]["steps"]) > 0
+
+
+@pytest.fixture(scope="module")
+def oracle_run(cabinet_bench, tmp_path_factory) -> Path:
+    """The whole loop with observed motion from optical flow, anticipation by the normal twin."""
+    from mjx_iad import evaluation
+
+    out = tmp_path_factory.mktemp("oracle_run")
+    cfg = evaluation.LoopConfig(method="oracle-anticipation", observed="flow")
+    evaluation.run_benchmark(cabinet_bench, out, cfg, split="all", progress=False, log=lambda m: None)
+    return out
+
+
+def test_oracle_loop_scores_jammed_and_range_limited_drawers_above_normal(oracle_run):
+    _assert_drawers_flagged(oracle_run)
+
+
+def test_outputs_and_their_format(oracle_run):
+    from mjx_iad.evaluation import CSV_COLUMNS
+
+    with open(oracle_run / "scores.csv") as f:
+        reader = csv.DictReader(f)
+        assert tuple(reader.fieldnames) == CSV_COLUMNS
+        rows = list(reader)
+    assert len(rows) == 2 * len(VARIANTS)  # one row per ground-truth movable part
+    assert {r["part"] for r in rows} == {"link_0", "link_1"}
+    by = {(r["object_id"], r["part"]): r for r in rows}
+    assert (
+        by[("pm_cab_t1", "link_0")]["anomaly_type"] == "jammed" and by[("pm_cab", "link_1")]["label"] == "0"
+    )
+    summary = json.loads((oracle_run / "summary.json").read_text())
+    assert set(summary["auroc"]) >= {"test_seen", "test_unseen", "per_category", "per_type"}
+    for key in ("asr", "psr", "seconds_per_object"):
+        assert summary[key] is not None
+    # AUROC in percent, the same as scikit-learn's over the CSV rows.
+    want = 100 * roc_auc_score([int(r["label"]) for r in rows], [float(r["score"]) for r in rows])
+    assert summary["auroc"]["pooled"]["test_seen"] == pytest.approx(want, abs=0.01)
+    assert summary["auroc"]["test_seen"] == summary["auroc"]["per_category"]["StorageFurniture"]
+    assert "procedural" in (oracle_run / "table.md").read_text()
+    for name in ("roc.png", "auroc_vs_steps.png", "figures/pm_cab_t1.png", "objects/pm_cab.json"):
+        assert (oracle_run / name).is_file(), name
+    res = json.loads((oracle_run / "objects" / "pm_cab.json").read_text())
+    phases = [a["phase"] for a in res["actions"] if a["target"] == "link_0"]
+    assert phases[0] == "forward" and "overshoot" in phases and phases[-1] == "reverse"
+
+
+@pytest.mark.slow
+def test_ours_loop_with_the_shipped_checkpoint(cabinet_bench, tmp_path):
+    from mjx_iad import evaluation
+
+    if not (evaluation.DEFAULT_CHECKPOINT / "params.msgpack").is_file():
+        pytest.skip(f"no shipped motion prior at {evaluation.DEFAULT_CHECKPOINT} (train.py exports it)")
+    # The loop can only flag the drawers if the prior predicts the drawer's motion and mask at all: a
+    # smoke-test bundle (a few CPU steps) is skipped with its validation metrics, a trained one must pass.
+    val = json.loads((evaluation.DEFAULT_CHECKPOINT / "card.json").read_text()).get("validation", {})
+    if val.get("mask_iou", 0.0) < MIN_MASK_IOU or val.get("contact_error_m", 1.0) > MAX_CONTACT_ERROR:
+        pytest.skip(
+            f"the shipped prior is too weak for the loop test: validation {val} (needs mask IoU >= "
+            f"{MIN_MASK_IOU} and contact error <= {MAX_CONTACT_ERROR} m)"
+        )
+    cfg = evaluation.LoopConfig(method="ours", observed="flow")
+    evaluation.run_benchmark(cabinet_bench, tmp_path, cfg, split="all", progress=False, log=lambda m: None)
+    _assert_drawers_flagged(tmp_path)
+
+
+def test_ours_wiring_with_a_random_prior(cabinet_bench, tmp_path):
+    """The 'ours' path end to end (plan -> execute -> map -> score) with an untrained network: wiring only."""
+    import jax
+    import jax.numpy as jnp
+
+    from mjx_iad import evaluation
+    from mjx_iad.anticipation import AnticipationConfig
+    from mjx_iad.model import checkpoint
+    from mjx_iad.model.config import MotionPriorConfig
+    from mjx_iad.model.motion_prior import MotionPrior
+    from mjx_iad.observe.pointcloud import PointCloudConfig
+    from mjx_iad.sim.interaction import EngineConfig
+
+    n = 256
+    model_cfg = MotionPriorConfig.small()
+    x = jnp.asarray(np.random.default_rng(0).normal(size=(1, n, 3)) * 0.3 + [0, 0, 5], jnp.float32)
+    params = jax.jit(MotionPrior(model_cfg).init)(
+        jax.random.PRNGKey(0), x, jnp.zeros((1, n, 6)), jnp.zeros((1, 2), jnp.int32), x[:, :2], x[:, :2]
+    )["params"]
+    bundle = checkpoint.export(
+        params, model_cfg, EngineConfig(cloud=PointCloudConfig(num_points=n)), tmp_path / "p"
+    )
+    cfg = evaluation.LoopConfig(
+        method="ours",
+        observed="true",
+        figures=False,
+        anticipation=AnticipationConfig(
+            first_points=32, later_points=16, directions=16, min_movability=0.0, max_steps=3, max_parts=2
+        ),
+    )
+    summary = evaluation.run_benchmark(
+        cabinet_bench, tmp_path / "out", cfg, bundle, limit=2, batch=2, progress=False, log=lambda m: None
+    )
+    assert summary["objects"] == 2 and summary["errors"] == 0
+    rows = _scores(tmp_path / "out")
+    assert set(rows) == {(o, p) for o in ("pm_cab", "pm_cab_t1") for p in ("link_0", "link_1")}
+    for oid in ("pm_cab", "pm_cab_t1"):
+        res = json.loads((tmp_path / "out" / "objects" / f"{oid}.json").read_text())
+        assert res["predicted_parts"] and res["scoring_calls"] >= 1
+        for part in res["predicted_parts"]:
+            assert part["link"] in (None, "link_0", "link_1") and 1 <= part["steps"] <= 3
+        assert len(res["actions"]) == sum(p["steps"] for p in res["predicted_parts"])
+
+
+def _evaluate_cmd(bench: Path, out: Path) -> list[str]:
+    return [
+        sys.executable,
+        str(ROOT / "evaluate.py"),
+        "--bench",
+        str(bench),
+        "--out",
+        str(out),
+        "--method",
+        "oracle-anticipation",
+        "--observed",
+        "true",
+        "--no-figures",
+        "-q",
+    ]
+
+
+def test_resume_after_a_kill(cabinet_bench, tmp_path):
+    import evaluate
+
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        _evaluate_cmd(cabinet_bench, out),
+        cwd=ROOT,
+        start_new_session=True,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        deadline = time.time() + 300
+        while time.time() < deadline and proc.poll() is None and not list((out / "objects").glob("*.json")):
+            time.sleep(0.2)
+        os.killpg(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait()
+    done = {p.name: (p.stat().st_mtime_ns, p.read_bytes()) for p in (out / "objects").glob("*.json")}
+    assert 1 <= len(done) < len(VARIANTS), f"the kill came too late or too early: {sorted(done)}"
+    assert evaluate.main(_evaluate_cmd(cabinet_bench, out)[2:]) == 0
+    after = {p.name: p for p in (out / "objects").glob("*.json")}
+    assert len(after) == len(VARIANTS)
+    for name, (mtime, data) in done.items():  # finished objects were not recomputed
+        assert after[name].stat().st_mtime_ns == mtime and after[name].read_bytes() == data
+    # A recomputed object gives the same scores.
+    first = _scores(out)
+    victim = sorted(done)[0]
+    (out / "objects" / victim).unlink()
+    assert evaluate.main(_evaluate_cmd(cabinet_bench, out)[2:]) == 0
+    again = _scores(out)
+    for key, row in first.items():
+        assert float(again[key]["score"]) == pytest.approx(float(row["score"]), abs=1e-9), key
+    # Another configuration in the same OUT is refused.
+    other = _evaluate_cmd(cabinet_bench, out)[2:]
+    other[other.index("true")] = "flow"
+    assert evaluate.main(other) == 2
+
+
+def test_broken_manifest_rows_are_reported_and_the_run_goes_on(cabinet_bench, tmp_path, capsys):
+    import evaluate
+
+    bench = tmp_path / "bench"
+    bench.mkdir()
+    rows = [json.loads(line) for line in (cabinet_bench / "manifest.jsonl").read_text().splitlines()]
+    normal = next(r for r in rows if r["id"] == "pm_cab")
+    (bench / "mjcf").symlink_to(cabinet_bench / "mjcf")
+    (bench / "broken" / "model").mkdir(parents=True)
+    (bench / "broken" / "model" / "model.xml").write_text("<mujoco><worldbody><body name='x'>")
+    bad = [
+        {**normal, "id": "missing_files", "mjcf": "mjcf/nowhere"},
+        {**normal, "id": "bad_xml", "mjcf": "broken/model"},
+        {**normal, "id": "not_converted", "mjcf": None},
+    ]
+    (bench / "manifest.jsonl").write_text(
+        "".join(json.dumps(r) + "\n" for r in [bad[0], normal, bad[1], bad[2]])
+    )
+    out = tmp_path / "out"
+    code = evaluate.main(
+        [
+            "--bench",
+            str(bench),
+            "--out",
+            str(out),
+            "--method",
+            "random",
+            "--observed",
+            "true",
+            "--no-figures",
+            "-q",
+        ]
+    )
+    assert code == 1
+    err = capsys.readouterr().err
+    errors = json.loads((out / "errors.json").read_text())
+    assert set(errors) == {"missing_files", "bad_xml", "not_converted"}
+    assert "mjcf/nowhere/model.xml" in errors["missing_files"] and "--convert" in errors["missing_files"]
+    assert "broken/model/model.xml" in errors["bad_xml"]
+    assert all(f"evaluate: error: {k}" in err for k in errors)
+    assert {k[0] for k in _scores(out)} == {"pm_cab"}  # the good object was evaluated
+
+
+def test_predicted_parts_map_to_ground_truth_by_majority_vote(two_link_model):
+    from mjx_iad.evaluation import majority_link
+    from mjx_iad.execution import Scene
+
+    with Scene(two_link_model, (200.0, 30.0)) as scene:
+        body = np.asarray(scene.cloud(2048, 0).body)
+        m = scene.model
+        drawer, door, base = m.body("link_0").id - 1, m.body("link_1").id - 1, m.body("link_2").id - 1
+        assert {drawer, door, base} <= set(body.tolist())
+        mixed = np.r_[
+            np.flatnonzero(body == drawer)[:30],
+            np.flatnonzero(body == base)[:20],
+            np.flatnonzero(body == door)[:10],
+        ]
+        assert majority_link(scene, body[mixed]) == "link_0"
+        assert majority_link(scene, body[np.flatnonzero(body == base)]) is None  # a static majority: no part
+        # The renderer's camera is the paper camera of the view: p_w = R_wc p_c + eye.
+        from mjx_iad.execution import look_at_pose
+
+        r_wc, eye = look_at_pose(scene.center, scene.camera.distance, 200.0, 30.0)
+        np.testing.assert_allclose(scene.r_wc, r_wc, atol=1e-6)
+        np.testing.assert_allclose(scene.eye, eye, atol=1e-5)
+
+
+def test_contact_is_the_surface_point_on_the_camera_ray(two_link_model):
+    from mjx_iad.execution import ExecutionConfig, Scene
+
+    with Scene(two_link_model, (200.0, 30.0), cfg=ExecutionConfig(frames_per_action=3)) as scene:
+        cloud = scene.cloud(2048, 0)
+        drawer = scene.model.body("link_0").id
+        i = np.flatnonzero(cloud.body == drawer - 1)[5]
+        # A point 0.3 m in front of the drawer on the same camera ray lands on the drawer surface.
+        p = cloud.xyz[i] * (1 - 0.3 / np.linalg.norm(cloud.xyz[i]))
+        c = scene.contact(p)
+        assert c.body == drawer
+        np.testing.assert_allclose(c.position, cloud.xyz[i] @ scene.r_wc.T + scene.eye, atol=0.02)
+        assert np.dot(c.normal, scene.eye - c.position) > 0  # the normal faces the camera
+        action = scene.act(p, np.array([-1.0, 0.0, 0.0]) @ scene.r_wc)  # pull the drawer out (world -x)
+        assert action.link == "link_0" and action.success
+        moved = action.true_motion["link_0"]
+        np.testing.assert_allclose(moved[:3, :3], np.eye(3), atol=1e-6)
+        assert scene.joint_value(drawer) > 0.1
+        # Intermediate frames of the rollout: the drawer opens through them, the last is the end state.
+        q = [scene.joint_value(drawer, qpos) for qpos in action.frame_qpos]
+        assert len(action.frames) == 4 and q == sorted(q) and q[0] < q[1] < q[-1]
+        assert action.frames[-1] is action.frame_after and action.frames[0] is action.frame_before
+
+
+def test_cli_help_lists_every_flag(capsys):
+    import evaluate
+
+    with pytest.raises(SystemExit) as e:
+        evaluate.main(["--help"])
+    assert e.value.code == 0
+    text = capsys.readouterr().out
+    for flag in (
+        "--bench",
+        "--out",
+        "--checkpoint",
+        "--split",
+        "--method",
+        "--observed",
+        "--workers",
+        "--limit",
+        "--video",
+        "--batch",
+        "--seed",
+        "--frames-per-action",
+    ):
+        assert flag in text
