@@ -62,6 +62,7 @@ def main() -> int:
     tx, _ = training.make_optimizer(cfg)
     step = training.make_train_step(model, tx, cfg)
     losses = {}
+    devices_total = jax.device_count()
     for name, devices in (("single", jax.local_devices()[:1]), ("sharded", jax.devices())):
         mesh = jax.sharding.Mesh(np.array(devices), ("data",))
         replicated, sharded = NamedSharding(mesh, P()), NamedSharding(mesh, P("data"))
@@ -74,9 +75,11 @@ def main() -> int:
             state, m = fn(state, data)
             seq.append(float(m["loss"]))
         losses[name] = seq
-    if jax.process_index() == 0:
+    if args.num_processes > 1:
+        jax.distributed.shutdown()  # both processes leave together, right after the last collective
+    if args.process_id in (None, 0):
         Path(args.out).write_text(
-            json.dumps({"devices": jax.device_count(), "processes": jax.process_count(), **losses})
+            json.dumps({"devices": devices_total, "processes": args.num_processes, **losses})
         )
     return 0
 
