@@ -309,43 +309,21 @@ def make_train_step(model: MotionPrior, tx: optax.GradientTransformation, cfg: T
 def make_eval_step(model: MotionPrior, cfg: TrainConfig) -> Callable:
     """``eval_step(params, batch) -> metrics`` on un-augmented clouds: the paper's Table 2 quantities.
 
-    transform_mse: mean squared error of the 16 entries of the predicted vs true 4x4 motion (camera
-    frame); mask_iou: IoU of the predicted mask (logit > 0) and the true one; end_state_accuracy;
-    contact_error_m: distance between the predicted and true positions of p after the motion. All are
-    means over valid actions (static-point actions included, as in training).
+    The metrics of :func:`mjx_iad.model.motion_prior_loss`: transform_mse (mean squared error of the
+    16 entries of the predicted vs true 4x4 motion, camera frame), mask_iou (predicted mask: logit
+    > 0), end_state_accuracy, confidence; and contact_error_m, the distance between the predicted
+    and true positions of p after the motion, which by Eq. 3 (T p = p + t_L) is the loss's
+    local-translation error. All are means over valid actions (static-point actions included).
     """
+    keys = ("transform_mse", "mask_iou", "end_state_accuracy", "confidence")
 
     def eval_step(params, batch):
         inputs, targets = prepare(jax.random.PRNGKey(0), batch, cfg, train=False)
         pred = model.apply({"params": params}, *inputs, train=False)
-        return motion_metrics(pred, targets, batch.position, batch.valid)
+        _, metrics = motion_prior_loss(pred, targets, batch.valid, cfg.loss)
+        return {**{k: metrics[k] for k in keys}, "contact_error_m": metrics["translation_l2"]}
 
     return eval_step
-
-
-def motion_metrics(pred, targets: Targets, position, valid) -> dict:
-    """Table 2 metrics of a prediction (see :func:`make_eval_step`); position (B, K, 3) camera frame."""
-    w = valid.astype(jnp.float32)
-    denom = jnp.maximum(jnp.sum(w), 1.0)
-    mean = lambda x: jnp.sum(x * w) / denom  # noqa: E731
-    mse = jnp.mean((pred.transform - targets.motion) ** 2, axis=(-2, -1))
-    pm = pred.mask_logits > 0
-    inter = jnp.sum(pm & targets.mask, -1)
-    union = jnp.sum(pm | targets.mask, -1)
-    iou = jnp.where(union > 0, inter / jnp.maximum(union, 1), 1.0)
-    end_ok = (pred.end_state_logit > 0) == targets.end_state
-
-    def moved(t):
-        return jnp.einsum("bkij,bkj->bki", t[..., :3, :3], position) + t[..., :3, 3]
-
-    contact = jnp.linalg.norm(moved(pred.transform) - moved(targets.motion), axis=-1)
-    return {
-        "transform_mse": mean(mse),
-        "mask_iou": mean(iou),
-        "end_state_accuracy": mean(end_ok),
-        "contact_error_m": mean(contact),
-        "confidence": mean(pred.confidence),
-    }
 
 
 # ---------------------------------------------------------------------------------------------
