@@ -217,3 +217,27 @@ def test_bundle_round_trip_and_bad_bundle(tmp_path):
         model_checkpoint.load(path)
     with pytest.raises(InputError, match="missing"):
         model_checkpoint.load(tmp_path / "nowhere")
+
+
+def test_objects_of_test_categories_are_refused(tmp_path, two_link_model):
+    """--objects must not train on the 10 test categories unless --all-categories; bad folders say so."""
+    import json
+
+    from converters.errors import InputError
+
+    obj = tmp_path / "objs" / "table_0"
+    shutil.copytree(two_link_model.parent, obj)
+    summary = json.loads((obj / "summary.json").read_text())
+    (obj / "summary.json").write_text(json.dumps({**summary, "category": "Table"}))
+    cfg = training.TrainConfig(object_dir=str(tmp_path / "objs"))
+    with pytest.raises(InputError, match="all-categories"):
+        training.training_objects(cfg, tmp_path / "cache", log=lambda *a: None)
+    ok = training.training_objects(
+        dataclasses.replace(cfg, all_categories=True), tmp_path / "cache", log=lambda *a: None
+    )
+    assert ok == [str(obj)]
+    with pytest.raises(InputError, match="not a folder"):
+        training.training_objects(dataclasses.replace(cfg, object_dir=str(tmp_path / "nope")), tmp_path)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(InputError, match="no object folders"):
+        training.training_objects(dataclasses.replace(cfg, object_dir=str(tmp_path / "empty")), tmp_path)
