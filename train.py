@@ -95,6 +95,16 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument(
         "--online-fraction", type=float, default=None, help="share of online actions (paper: 0.3)"
     )
+    ap.add_argument(
+        "--time-budget",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help="wall-clock seconds for this invocation (set-up and compiles included): the step time is "
+        "measured after the first steps and the cosine schedule is fitted to end inside the budget, "
+        "leaving time for the last validation, checkpoint and export; the run stops there (exit 0) and "
+        "--resume can continue it. Without it the schedule ends at --steps",
+    )
     ap.add_argument("--chunk", type=int, default=None, help="engine vmap chunk (bounds device memory)")
     ap.add_argument(
         "--distributed",
@@ -158,6 +168,10 @@ def main(argv: list[str] | None = None) -> int:
     import dataclasses
 
     cfg = dataclasses.replace(cfg, **{k: v for k, v in overrides.items() if v is not None})
+    cfg = dataclasses.replace(cfg, time_budget_s=args.time_budget)  # per invocation, never inherited
+    if args.time_budget is not None and args.time_budget <= 0:
+        print(f"train: error: --time-budget must be positive (got {args.time_budget})", file=sys.stderr)
+        return 2
     for flag, v in (
         ("--steps", cfg.steps),
         ("--states", cfg.states),
@@ -181,7 +195,7 @@ def main(argv: list[str] | None = None) -> int:
         + ", ".join(f"{k} {v:.4f}" for k, v in val.items())
         + f"; bundle {summary['bundle']}"
     )
-    if summary.get("stopped_by"):
+    if summary.get("stopped_by") in ("SIGINT", "SIGTERM"):
         return 130 if summary["stopped_by"] == "SIGINT" else 143
     return 0
 

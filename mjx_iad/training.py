@@ -98,6 +98,7 @@ class TrainConfig:
     online_candidates: int = 32  # candidate (point, direction) pairs scored per state
     online_temperature: float = 0.3  # softmax temperature over movability (paper, Eq. 8)
     chunk: int | None = None  # engine vmap chunk (device memory)
+    time_budget_s: float | None = None  # wall seconds for this invocation; sets the schedule's horizon
     model: MotionPriorConfig = field(default_factory=MotionPriorConfig.small)
     loss: LossConfig = field(default_factory=LossConfig)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
@@ -164,30 +165,46 @@ class TrainState:
     opt_state: Any
     key: jax.Array  # (2,) uint32 base key; step keys are fold_in(key, step)
     bad_steps: jax.Array  # () int32: steps whose loss or gradient was not finite (their update was skipped)
+    horizon: (
+        jax.Array
+    )  # () int32: the step at which the learning-rate schedule ends (--steps or --time-budget)
 
 
-def make_optimizer(cfg: TrainConfig) -> tuple[optax.GradientTransformation, optax.Schedule]:
-    if cfg.schedule == "cosine":
-        lr = optax.warmup_cosine_decay_schedule(
-            0.0,
-            cfg.learning_rate,
-            max(cfg.warmup_steps, 1),
-            max(cfg.steps, cfg.warmup_steps + 1),
-            cfg.learning_rate * 0.02,
-        )
-    elif cfg.schedule == "constant":
-        lr = optax.join_schedules(
-            [
-                optax.linear_schedule(0.0, cfg.learning_rate, max(cfg.warmup_steps, 1)),
-                optax.constant_schedule(cfg.learning_rate),
-            ],
-            [max(cfg.warmup_steps, 1)],
-        )
-    else:
+def learning_rate(cfg: TrainConfig, step, horizon, xp=jnp):
+    """The learning rate at optimiser step ``step`` of a run whose schedule ends at step ``horizon``.
+
+    A linear warm-up from 0 over ``warmup_steps``; then ``cosine``: a half cosine from the peak to
+    2% of it at ``horizon``, or ``constant``. ``horizon`` is an argument (it lives in the train state)
+    so that ``--time-budget`` can set it once the step time is measured, without recompiling.
+    """
+    step = xp.asarray(step, xp.float32)
+    warmup = max(cfg.warmup_steps, 1)
+    peak = cfg.learning_rate
+    ramp = peak * xp.minimum(step / warmup, 1.0)
+    if cfg.schedule == "constant":
+        return ramp
+    if cfg.schedule != "cosine":
         raise ValueError(f"unknown schedule {cfg.schedule!r}: cosine or constant")
-    return optax.chain(
-        optax.clip_by_global_norm(cfg.grad_clip), optax.adamw(lr, weight_decay=cfg.weight_decay)
-    ), lr
+    span = xp.maximum(xp.asarray(horizon, xp.float32) - warmup, 1.0)
+    frac = xp.clip((step - warmup) / span, 0.0, 1.0)
+    floor = 0.02 * peak
+    cosine = floor + (peak - floor) * 0.5 * (1.0 + xp.cos(np.pi * frac))
+    return xp.where(step < warmup, ramp, cosine)
+
+
+def make_optimizer(cfg: TrainConfig) -> tuple[optax.GradientTransformation, Callable]:
+    """AdamW without its step size, and the step size ``learning_rate(cfg, step, horizon)``.
+
+    The train step scales the direction by ``-learning_rate`` itself (AdamW's update is
+    ``-lr (adam + wd params)``), so the schedule can read the run's horizon from the train state.
+    """
+    learning_rate(cfg, 0, 1, xp=np)  # reject an unknown schedule here, not inside a trace
+    tx = optax.chain(
+        optax.clip_by_global_norm(cfg.grad_clip),
+        optax.scale_by_adam(),
+        optax.add_decayed_weights(cfg.weight_decay),
+    )
+    return tx, lambda step, horizon: learning_rate(cfg, step, horizon, xp=np)
 
 
 def init_state(model: MotionPrior, tx: optax.GradientTransformation, cfg: TrainConfig) -> TrainState:
@@ -209,6 +226,7 @@ def init_state(model: MotionPrior, tx: optax.GradientTransformation, cfg: TrainC
         tx.init(params),
         jax.random.fold_in(key, 4),
         jnp.zeros((), jnp.int32),
+        jnp.asarray(cfg.steps, jnp.int32),
     )
 
 
@@ -290,8 +308,9 @@ def make_train_step(model: MotionPrior, tx: optax.GradientTransformation, cfg: T
 
         (loss, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
         grad_norm = optax.global_norm(grads)
-        updates, opt_state = tx.update(grads, state.opt_state, state.params)
-        params = optax.apply_updates(state.params, updates)
+        direction, opt_state = tx.update(grads, state.opt_state, state.params)
+        lr = learning_rate(cfg, state.step, state.horizon)
+        params = jax.tree_util.tree_map(lambda p, d: p - lr * d, state.params, direction)
         finite = jnp.isfinite(loss) & jnp.isfinite(grad_norm)
         keep = lambda new, old: jax.tree_util.tree_map(lambda a, b: jnp.where(finite, a, b), new, old)  # noqa: E731
         new_state = state.replace(
@@ -300,7 +319,7 @@ def make_train_step(model: MotionPrior, tx: optax.GradientTransformation, cfg: T
             opt_state=keep(opt_state, state.opt_state),
             bad_steps=state.bad_steps + (~finite).astype(jnp.int32),
         )
-        metrics = dict(metrics, loss=loss, grad_norm=grad_norm, finite=finite)
+        metrics = dict(metrics, loss=loss, grad_norm=grad_norm, lr=lr, finite=finite)
         return new_state, metrics
 
     return train_step
@@ -597,6 +616,53 @@ def _commit() -> str | None:
         return None
 
 
+class _Budget:
+    """``--time-budget``: the schedule's horizon from the measured step time, and when to stop.
+
+    The step time is measured over ``window`` steps after the first (compiling) ones, and measured
+    again once online sampling starts (its generator also runs the model). The horizon leaves a
+    reserve for the last validation, checkpoint, export and figures. Only the cosine part of the
+    schedule depends on the horizon, and it is set during the warm-up.
+    """
+
+    def __init__(self, cfg: TrainConfig, t_start: float, t_val: float, start: int, log, window: int = 20):
+        self.cfg, self.t_start, self.log, self.window = cfg, t_start, log, window
+        self.reserve = 30.0 + 3.0 * t_val  # s: final validation + checkpoint + export + figures
+        self.t_val = t_val
+        self.horizon: int | None = None
+        first = start + 3  # the first steps compile
+        self.marks = [first]
+        if cfg.online_fraction > 0 and cfg.steps > cfg.online_after >= start:
+            self.marks.append(max(first, cfg.online_after + 3))
+        self._t0: float | None = None
+        self._mark: int | None = None
+
+    def update(self, step: int, metrics) -> int | None:
+        """Call after each step; returns a new horizon when one is set, else None."""
+        if self.marks and step == self.marks[0]:
+            jax.block_until_ready(metrics)
+            self._t0, self._mark = time.perf_counter(), step
+            self.marks.pop(0)
+        elif self._mark is not None and step == self._mark + self.window:
+            jax.block_until_ready(metrics)
+            now = time.perf_counter()
+            t_step = (now - self._t0) / self.window + self.t_val / max(self.cfg.validate_every, 1)
+            left = self.cfg.time_budget_s - (now - self.t_start) - self.reserve
+            horizon = int(min(self.cfg.steps, step + max(left, 0.0) / t_step))
+            self._mark = None
+            if self.horizon is None or horizon < 0.97 * self.horizon or horizon > 1.03 * self.horizon:
+                self.log(
+                    f"time budget: {t_step * 1e3:.0f} ms/step at step {step}, {left:.0f} s left -> the "
+                    f"schedule ends at step {horizon}"
+                )
+                self.horizon = horizon
+                return horizon
+        return None
+
+    def out_of_time(self) -> bool:
+        return time.perf_counter() - self.t_start > self.cfg.time_budget_s - self.reserve
+
+
 def train(cfg: TrainConfig, resume: bool = False, log=print, progress: bool = True) -> dict:
     """Run (or resume) training into ``cfg.out``; returns the final summary (also ``OUT/summary.json``)."""
     import orbax.checkpoint as ocp
@@ -633,7 +699,7 @@ def train(cfg: TrainConfig, resume: bool = False, log=print, progress: bool = Tr
     )
 
     model = MotionPrior(cfg.model)
-    tx, lr_schedule = make_optimizer(cfg)
+    tx, _ = make_optimizer(cfg)
     state = put_global(init_state(model, tx, cfg), replicated)
     n_params = sum(x.size for x in jax.tree_util.tree_leaves(state.params))
     ckpt_dir = out / "checkpoints"
@@ -646,7 +712,14 @@ def train(cfg: TrainConfig, resume: bool = False, log=print, progress: bool = Tr
     start = 0
     if resume and manager.latest_step() is not None:
         abstract = jax.tree_util.tree_map(ocp.utils.to_shape_dtype_struct, state)
-        state = manager.restore(manager.latest_step(), args=ocp.args.StandardRestore(abstract))
+        try:
+            state = manager.restore(manager.latest_step(), args=ocp.args.StandardRestore(abstract))
+        except (ValueError, KeyError) as e:
+            raise TrainingError(
+                f"{ckpt_dir}: the checkpoint at step {manager.latest_step()} does not match this version's "
+                f"train state ({type(e).__name__}: {str(e)[:200]}); it was written by an older mjx-iad. "
+                "Start a new run in another --out"
+            ) from e
         start = int(state.step)
         log(f"resumed from {ckpt_dir} at step {start}")
     elif resume:
@@ -656,21 +729,26 @@ def train(cfg: TrainConfig, resume: bool = False, log=print, progress: bool = Tr
             f"{ckpt_dir} already holds checkpoints (step {manager.latest_step()}): pass --resume to "
             "continue that run, or choose another --out"
         )
+    if cfg.time_budget_s is None:  # the schedule ends at --steps (also when a resume raised it)
+        state = state.replace(horizon=put_global(jnp.asarray(cfg.steps, jnp.int32), replicated))
 
+    # The library is an argument, not a closure: closed-over global arrays that span other
+    # processes' devices cannot be baked into a multi-host program.
     def generate(key, library, states, actions):
         return engine.generate(key, library, states, actions, cfg.chunk)
 
     data_key = jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 7)
     gen_uniform = jax.jit(
-        lambda key: generate(key, lib, cfg.states, cfg.actions_per_state), out_shardings=sharded
+        lambda key, library: generate(key, library, cfg.states, cfg.actions_per_state),
+        out_shardings=sharded,
     )
     propose = make_proposer(model, cfg)
 
-    def gen_online(params, key):
+    def gen_online(params, key, library):
         return generate_online(
             engine,
             key,
-            lib,
+            library,
             cfg.states,
             cfg.actions_per_state,
             lambda k, cloud, part_points: propose(params, k, cloud, part_points),
@@ -680,8 +758,9 @@ def train(cfg: TrainConfig, resume: bool = False, log=print, progress: bool = Tr
     train_step = jax.jit(make_train_step(model, tx, cfg), donate_argnums=(0,))
     eval_step = jax.jit(make_eval_step(model, cfg))
     val_batch = jax.jit(
-        lambda key: generate(key, val_lib, cfg.val_states, cfg.val_actions), out_shardings=sharded
-    )(jax.random.PRNGKey(cfg.seed + 12345))
+        lambda key, library: generate(key, library, cfg.val_states, cfg.val_actions), out_shardings=sharded
+    )(put_global(jax.random.PRNGKey(cfg.seed + 12345), replicated), val_lib)
+    online = cfg.online_fraction > 0 and cfg.online_after < cfg.steps
 
     metrics_log = MetricsLog(out, start)
     summary: dict = {"params": int(n_params), "devices": n_dev, "platform": jax.devices()[0].platform}
@@ -697,19 +776,40 @@ def train(cfg: TrainConfig, resume: bool = False, log=print, progress: bool = Tr
         manager.save(step, args=ocp.args.StandardSave(state), force=True)
         manager.wait_until_finished()
 
+    budget = None
+    if cfg.time_budget_s is not None:
+        # Compile (and time) everything the loop will call, so that the measured step time is the
+        # steady one and no compile lands late in the budget.
+        jax.block_until_ready(eval_step(state.params, val_batch))  # compiles
+        t0 = time.perf_counter()
+        jax.block_until_ready(eval_step(state.params, val_batch))
+        t_val = time.perf_counter() - t0
+        if online:
+            jax.block_until_ready(gen_online(state.params, data_key, lib))
+        budget = _Budget(cfg, t_start, t_val, start, log)
+
+    def batch_at(step):
+        key = jax.random.fold_in(data_key, step)
+        if online and step > cfg.online_after:
+            return gen_online(state.params, key, lib)
+        return gen_uniform(key, lib)
+
     bar = tqdm(total=cfg.steps, initial=start, disable=not progress, unit="step", dynamic_ncols=True)
     t_log, step_log = time.perf_counter(), start
+    t_loop = t_log
     step = start
     stopped_by = None
     with _StopRequest() as stop:
         for step in range(start + 1, cfg.steps + 1):
-            key = jax.random.fold_in(data_key, step)
-            if step > cfg.online_after and cfg.online_fraction > 0:
-                batch = gen_online(state.params, key)
-            else:
-                batch = gen_uniform(key)
-            state, metrics = train_step(state, batch)
-            last = step == cfg.steps or stop.signal is not None
+            state, metrics = train_step(state, batch_at(step))
+            if budget is not None:
+                horizon = budget.update(step, metrics)
+                if horizon is not None:
+                    state = state.replace(horizon=put_global(jnp.asarray(horizon, jnp.int32), replicated))
+                    bar.total = horizon
+            end = int(budget.horizon) if budget is not None and budget.horizon else cfg.steps
+            out_of_time = budget is not None and budget.out_of_time()
+            last = step >= end or stop.signal is not None or out_of_time
             if step % cfg.log_every == 0 or last:
                 m = jax.device_get(metrics)
                 bad = int(state.bad_steps)
@@ -724,12 +824,7 @@ def train(cfg: TrainConfig, resume: bool = False, log=print, progress: bool = Tr
                 rate = (step - step_log) * pairs / max(now - t_log, 1e-9)
                 t_log, step_log = now, step
                 row = {k: float(v) for k, v in m.items() if k != "finite"}
-                row.update(
-                    pairs_seen=step * pairs,
-                    pairs_per_s=rate,
-                    lr=float(lr_schedule(step)),
-                    wall_s=now - t_start,
-                )
+                row.update(pairs_seen=step * pairs, pairs_per_s=rate, wall_s=now - t_start)
                 metrics_log.write(step, row)
                 bar.set_postfix(loss=f"{row['loss']:.3f}", pairs_s=f"{rate:,.0f}")
             bar.update(1)
@@ -741,6 +836,15 @@ def train(cfg: TrainConfig, resume: bool = False, log=print, progress: bool = Tr
             if stop.signal is not None:
                 stopped_by = signal.Signals(stop.signal).name
                 log(f"{stopped_by}: checkpointed step {step} in {ckpt_dir}; continue with --resume")
+                break
+            if last:
+                if out_of_time and step < end:
+                    stopped_by = "time budget"
+                    log(
+                        f"time budget: stopped at step {step} of {end} after {time.perf_counter() - t_start:.0f} s "
+                        f"(set-up and compiles took {t_loop - t_start:.0f} s); checkpointed in {ckpt_dir}; "
+                        "continue with --resume"
+                    )
                 break
     bar.close()
     metrics_log.close()

@@ -187,13 +187,57 @@ def test_resume_without_a_run_is_a_clear_error(tmp_path):
     assert train_cli.main(["--resume", "--out", str(tmp_path / "nothing")]) == 2
 
 
-def test_optimizer_schedules():
-    cfg = training.TrainConfig(learning_rate=1.0, warmup_steps=10, steps=100)
-    _, lr = training.make_optimizer(cfg)
-    assert float(lr(0)) == 0.0 and abs(float(lr(10)) - 1.0) < 1e-6 and float(lr(100)) < 0.05
-    _, lr = training.make_optimizer(dataclasses.replace(cfg, schedule="constant"))
-    assert abs(float(lr(50)) - 1.0) < 1e-6
-    assert isinstance(training.make_optimizer(cfg)[0], optax.GradientTransformation)
+def test_learning_rate_matches_optax_schedules_and_adamw():
+    """The horizon-aware schedule equals optax's warm-up cosine; our AdamW step equals optax.adamw's."""
+    cfg = training.TrainConfig(learning_rate=0.5, warmup_steps=10, steps=100, weight_decay=0.01)
+    ref = optax.warmup_cosine_decay_schedule(0.0, 0.5, 10, 100, 0.5 * 0.02)
+    steps = np.arange(0, 121)
+    np.testing.assert_allclose(
+        training.learning_rate(cfg, steps, 100, xp=np), ref(steps), rtol=1e-5, atol=1e-7
+    )
+    const = dataclasses.replace(cfg, schedule="constant")
+    np.testing.assert_allclose(training.learning_rate(const, [0, 5, 10, 90], 100, xp=np), [0, 0.25, 0.5, 0.5])
+    with pytest.raises(ValueError, match="schedule"):
+        training.make_optimizer(dataclasses.replace(cfg, schedule="linear"))
+
+    tx, _ = training.make_optimizer(cfg)
+    ref_tx = optax.chain(optax.clip_by_global_norm(cfg.grad_clip), optax.adamw(ref, weight_decay=0.01))
+    params = {"w": jnp.linspace(-1.0, 1.0, 6).reshape(2, 3)}
+    mine, theirs = params, params
+    opt, ref_opt = tx.init(params), ref_tx.init(params)
+    for i in range(15):
+        grads = {"w": jnp.sin(mine["w"] * (i + 1))}
+        direction, opt = tx.update(grads, opt, mine)
+        lr = training.learning_rate(cfg, i, 100)
+        mine = {"w": mine["w"] - lr * direction["w"]}
+        updates, ref_opt = ref_tx.update({"w": jnp.sin(theirs["w"] * (i + 1))}, ref_opt, theirs)
+        theirs = optax.apply_updates(theirs, updates)
+    np.testing.assert_allclose(mine["w"], theirs["w"], rtol=1e-5, atol=1e-7)
+
+
+def test_time_budget_fits_the_schedule_and_stops_in_time(monkeypatch):
+    """--time-budget: horizon = steps that fit the measured step time, minus a reserve; then it stops."""
+    clock = {"t": 0.0}
+    monkeypatch.setattr(training.time, "perf_counter", lambda: clock["t"])
+    cfg = training.TrainConfig(steps=10_000, validate_every=100, online_after=50, time_budget_s=200.0)
+    budget = training._Budget(cfg, t_start=0.0, t_val=1.0, start=0, log=lambda *a: None)
+    assert budget.reserve == 33.0
+    clock["t"] = 10.0
+    assert budget.update(3, {}) is None  # the window starts after the compiling steps
+    clock["t"] = 12.0  # 20 steps of 0.1 s (+ 0.01 s/step of validation)
+    assert budget.update(23, {}) == 23 + int((200 - 12 - 33) / 0.11)
+    clock["t"] = 20.0
+    assert budget.update(53, {}) is None  # online sampling starts after step 50: measure again
+    clock["t"] = 26.0  # 0.3 s/step now
+    assert budget.update(73, {}) == 73 + int((200 - 26 - 33) / 0.31)
+    assert not budget.out_of_time()
+    clock["t"] = 168.0
+    assert budget.out_of_time()
+    short = training._Budget(dataclasses.replace(cfg, steps=100), 0.0, 1.0, 0, lambda *a: None)
+    clock["t"] = 0.0
+    short.update(3, {})
+    clock["t"] = 2.0
+    assert short.update(23, {}) == 100  # never past --steps
 
 
 def test_bundle_round_trip_and_bad_bundle(tmp_path):
