@@ -53,9 +53,10 @@ def main() -> int:
         EngineConfig(camera=CameraConfig(height=32, width=32), cloud=PointCloudConfig(num_points=n))
     )
     # The same global batch on every process: generated on the host CPU device, then laid out.
+    local = jax.local_devices()[0]
     batch = jax.device_get(
-        jax.jit(lambda key: engine.generate(key, to_device(lib), b, k), device=jax.local_devices()[0])(
-            jax.random.PRNGKey(0)
+        engine.generate(
+            jax.device_put(jax.random.PRNGKey(0), local), jax.device_put(to_device(lib), local), b, k
         )
     )
     model = MotionPrior(cfg.model)

@@ -1,14 +1,14 @@
-"""One training code path for 1 and many devices.
+"""One training code path for 1 and many devices, and for several processes (jax.distributed on loopback).
 
-The check runs in a subprocess, since the device count is fixed when JAX starts. The sharded step
-must give the same losses as one device on the same global batch. (The two-process loopback check,
-``data_parallel_check.py --num-processes 2``, does not pass yet: see issue 12.)
+Each check runs in subprocesses, since the device count and the distributed runtime are fixed when
+JAX starts. The sharded step must give the same losses as one device on the same global batch.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -41,4 +41,41 @@ def test_four_devices_match_one(tmp_path, two_link_model):
     )
     result = json.loads(out.read_text())
     assert result["devices"] == 4
+    _check(result)
+
+
+@pytest.mark.slow
+def test_two_processes_match_one_device(tmp_path, two_link_model):
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    out = tmp_path / "two.json"
+    procs = [
+        subprocess.Popen(
+            [
+                sys.executable,
+                str(SCRIPT),
+                str(out),
+                "--model-xml",
+                str(two_link_model),
+                "--process-id",
+                str(i),
+                "--num-processes",
+                "2",
+                "--port",
+                str(port),
+            ],
+            env=_env(2),
+        )
+        for i in range(2)
+    ]
+    try:
+        codes = [p.wait(timeout=900) for p in procs]
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+    assert codes == [0, 0]
+    result = json.loads(out.read_text())
+    assert result["devices"] == 4 and result["processes"] == 2
     _check(result)

@@ -167,7 +167,9 @@ class Engine:
     def __init__(self, cfg: EngineConfig = EngineConfig()):
         self.cfg = cfg
         self.mj_model = template_model(cfg.suction, cfg.template)
-        self.model = mjx.put_model(self.mj_model)
+        # On a process-local device: MJX's default is jax.devices()[0], which after
+        # jax.distributed.initialize belongs to process 0 and cannot be closed over elsewhere.
+        self.model = mjx.put_model(self.mj_model, device=jax.local_devices()[0])
         self.kinds = tuple(int(k) for k in slot_kinds(cfg.template))
         names = ("num_states", "actions_per_state", "chunk")
         self.generate = jax.jit(self._generate, static_argnums=(2, 3, 4), static_argnames=names)
