@@ -1,8 +1,10 @@
-"""Train the motion prior on interaction data generated on the fly by the MJX engine.
+"""Train the motion prior (or a baseline's network) on interaction data generated on the fly by the MJX engine.
 
     python train.py                          # CPU: the small preset, a few minutes on 2 cores
     python train.py --preset gpu --out runs/gpu --steps 20000
+    python train.py --preset gpu --out runs/gpu --time-budget 3600   # fit the schedule to an hour
     python train.py --out runs/gpu --resume  # continue that run (same data stream, same losses)
+    python train.py --model where2act        # the baselines' networks, same loop: where2act, classifier
 
 With no GPU the default preset is ``cpu`` (a small model on 11 procedural objects of the paper's
 training categories; it visibly learns), with a GPU it is ``gpu`` (the full model, 4,096 points,
@@ -10,7 +12,7 @@ training categories; it visibly learns), with a GPU it is ``gpu`` (the full mode
 engine. Every step uses all visible devices (data parallel). Outputs in --out: metrics.csv,
 validation.csv (normal objects of the 10 TEST categories, never trained on), TensorBoard files in
 tb/, orbax checkpoints in checkpoints/, config.json, curves.png, predictions.png, summary.json and
-the inference bundle motion_prior/ (what evaluate.py --checkpoint loads).
+the inference bundle OUT/MODEL/ (motion_prior/: what evaluate.py --checkpoint loads).
 
 Multi-host: run the same command on every host after setting JAX's coordinator variables (see
 ``--distributed``); each process then drives its local devices and the gradients are all-reduced.
@@ -67,9 +69,17 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument(
         "--model",
+        choices=["motion_prior", "where2act", "classifier"],
+        default="motion_prior",
+        help="which network: motion_prior (the method), where2act (actionability + joints: baselines C, "
+        "D, E) or classifier (frame-wise anomaly classifier: baselines A, B, C); one training loop; the "
+        "bundle is written to OUT/MODEL",
+    )
+    ap.add_argument(
+        "--size",
         choices=["small", "base"],
         default=None,
-        help="model size preset (default: small for --preset cpu, base for gpu)",
+        help="network size preset (default: small for --preset cpu, base for gpu)",
     )
     ap.add_argument(
         "--objects",
@@ -124,10 +134,9 @@ def main(argv: list[str] | None = None) -> int:
         jax.distributed.initialize()
     from converters.errors import InputError
     from mjx_iad import training
-    from mjx_iad.model import MotionPriorConfig
 
     name = args.preset or ("gpu" if jax.default_backend() == "gpu" else "cpu")
-    out = args.out or f"runs/train-{name}"
+    out = args.out or (f"runs/train-{name}" if args.model == "motion_prior" else f"runs/{args.model}-{name}")
     if args.resume:
         try:
             cfg = training.load_config(out)
@@ -162,9 +171,11 @@ def main(argv: list[str] | None = None) -> int:
             "online_fraction": args.online_fraction,
             "chunk": args.chunk,
         }
-        if args.model:
-            overrides["model"] = getattr(MotionPriorConfig, args.model)()
-        cfg = training.preset(name)
+        from mjx_iad import tasks
+
+        if args.size:
+            overrides["model"] = tasks.get(args.model).model_config(args.size)
+        cfg = training.preset(name, task=args.model)
     import dataclasses
 
     cfg = dataclasses.replace(cfg, **{k: v for k, v in overrides.items() if v is not None})

@@ -41,7 +41,7 @@ from flax import struct
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
-from mjx_iad.model import LossConfig, MotionPrior, MotionPriorConfig, motion_prior_loss
+from mjx_iad.model import LossConfig, MotionPrior, MotionPriorConfig
 from mjx_iad.objects.registry import TEST_CATEGORIES, TRAIN_CATEGORIES
 
 
@@ -71,6 +71,7 @@ class TrainConfig:
     out: str = "runs/train"
     cache: str | None = None  # where generated/converted objects are cached (default: OUT)
     preset: str = "cpu"
+    task: str = "motion_prior"  # which network (mjx_iad.tasks): motion_prior | where2act | classifier
     steps: int = 300
     states: int = 8  # B observed states per step
     actions_per_state: int = 8  # K actions per state (one backbone pass serves all K)
@@ -99,7 +100,7 @@ class TrainConfig:
     online_temperature: float = 0.3  # softmax temperature over movability (paper, Eq. 8)
     chunk: int | None = None  # engine vmap chunk (device memory)
     time_budget_s: float | None = None  # wall seconds for this invocation; sets the schedule's horizon
-    model: MotionPriorConfig = field(default_factory=MotionPriorConfig.small)
+    model: Any = field(default_factory=MotionPriorConfig.small)  # the task's network config
     loss: LossConfig = field(default_factory=LossConfig)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
 
@@ -114,18 +115,24 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> TrainConfig:
+        from mjx_iad import tasks
+
         d = dict(d)
-        d["model"] = MotionPriorConfig.from_dict(d["model"])
+        d["model"] = tasks.model_config_from_dict(d.get("task", "motion_prior"), d["model"])
         d["loss"] = LossConfig(**d["loss"])
         d["augment"] = AugmentConfig(**d["augment"])
         return cls(**d)
 
 
-def preset(name: str, **overrides) -> TrainConfig:
+def preset(name: str, task: str = "motion_prior", **overrides) -> TrainConfig:
     """``cpu``: a small model on 11 procedural objects, visibly learning in a few minutes on 2 cores.
-    ``gpu``: the full model, N = 4096 points, 64 states x 16 actions per step."""
+    ``gpu``: the full model, N = 4096 points, 64 states x 16 actions per step. ``task`` picks the
+    network (:mod:`mjx_iad.tasks`); its ``small()`` / ``base()`` config goes with the preset."""
+    from mjx_iad import tasks
+
+    spec = tasks.get(task)
     if name == "cpu":
-        cfg = TrainConfig(preset="cpu")
+        cfg = TrainConfig(preset="cpu", task=task, model=spec.model_config("small"))
     elif name == "gpu":
         cfg = TrainConfig(
             preset="gpu",
@@ -146,7 +153,8 @@ def preset(name: str, **overrides) -> TrainConfig:
             validate_every=1000,
             online_after=2000,
             online_candidates=64,
-            model=MotionPriorConfig.base(),
+            task=task,
+            model=spec.model_config("base"),
         )
     else:
         raise ValueError(f"unknown preset {name!r}: choose cpu or gpu")
@@ -207,19 +215,11 @@ def make_optimizer(cfg: TrainConfig) -> tuple[optax.GradientTransformation, Call
     return tx, lambda step, horizon: learning_rate(cfg, step, horizon, xp=np)
 
 
-def init_state(model: MotionPrior, tx: optax.GradientTransformation, cfg: TrainConfig) -> TrainState:
+def init_state(model, tx: optax.GradientTransformation, cfg: TrainConfig) -> TrainState:
+    from mjx_iad import tasks
+
     key = jax.random.PRNGKey(cfg.seed)
-    b, k, n = 1, 1, cfg.points
-    xyz = jax.random.normal(jax.random.fold_in(key, 1), (b, n, 3)) * 0.3 + jnp.array([0.0, 0.0, 5.0])
-    params = model.init(
-        {"params": jax.random.fold_in(key, 2), "shuffle": jax.random.fold_in(key, 3)},
-        xyz,
-        jnp.zeros((b, n, 6)),
-        jnp.zeros((b, k), jnp.int32),
-        xyz[:, :k],
-        jnp.ones((b, k, 3)) / 3**0.5,
-        train=False,
-    )["params"]
+    params = tasks.get(cfg.task).init(model, key, cfg)
     return TrainState(
         jnp.zeros((), jnp.int32),
         params,
@@ -290,21 +290,22 @@ def prepare(key: jax.Array, batch, cfg: TrainConfig, train: bool = True):
     return (xyz, features, ci, position, batch.direction), targets
 
 
-def make_train_step(model: MotionPrior, tx: optax.GradientTransformation, cfg: TrainConfig) -> Callable:
+def make_train_step(model, tx: optax.GradientTransformation, cfg: TrainConfig) -> Callable:
     """The pure ``train_step(state, batch) -> (state, metrics)``; jit it at the edge, donating ``state``.
 
     A step whose loss or gradient is not finite leaves parameters and optimiser state unchanged and
     counts in ``state.bad_steps``; the host stops at the next log with a clear message.
     """
 
+    from mjx_iad import tasks
+
+    task = tasks.get(cfg.task)
+
     def train_step(state: TrainState, batch):
         key = jax.random.fold_in(state.key, state.step)
-        k_aug, k_shuffle = jax.random.split(key)
-        inputs, targets = prepare(k_aug, batch, cfg, train=True)
 
         def loss_fn(params):
-            pred = model.apply({"params": params}, *inputs, train=True, rngs={"shuffle": k_shuffle})
-            return motion_prior_loss(pred, targets, batch.valid, cfg.loss)
+            return task.loss(model, params, batch, key, cfg, True)
 
         (loss, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
         grad_norm = optax.global_norm(grads)
@@ -325,22 +326,23 @@ def make_train_step(model: MotionPrior, tx: optax.GradientTransformation, cfg: T
     return train_step
 
 
-def make_eval_step(model: MotionPrior, cfg: TrainConfig) -> Callable:
-    """``eval_step(params, batch) -> metrics`` on un-augmented clouds: the paper's Table 2 quantities.
+def make_eval_step(model, cfg: TrainConfig) -> Callable:
+    """``eval_step(params, batch) -> metrics`` on un-augmented clouds: the task's validation metrics.
 
-    The metrics of :func:`mjx_iad.model.motion_prior_loss`: transform_mse (mean squared error of the
-    16 entries of the predicted vs true 4x4 motion, camera frame), mask_iou (predicted mask: logit
-    > 0), end_state_accuracy, confidence; and contact_error_m, the distance between the predicted
-    and true positions of p after the motion, which by Eq. 3 (T p = p + t_L) is the loss's
-    local-translation error. All are means over valid actions (static-point actions included).
+    For the motion prior, the paper's Table 2 quantities from :func:`mjx_iad.model.motion_prior_loss`:
+    transform_mse (mean squared error of the 16 entries of the predicted vs true 4x4 motion, camera
+    frame), mask_iou (predicted mask: logit > 0), end_state_accuracy, confidence; and
+    contact_error_m, the distance between the predicted and true positions of p after the motion,
+    which by Eq. 3 (T p = p + t_L) is the loss's local-translation error. All are means over valid
+    actions (static-point actions included).
     """
-    keys = ("transform_mse", "mask_iou", "end_state_accuracy", "confidence")
+    from mjx_iad import tasks
+
+    task = tasks.get(cfg.task)
 
     def eval_step(params, batch):
-        inputs, targets = prepare(jax.random.PRNGKey(0), batch, cfg, train=False)
-        pred = model.apply({"params": params}, *inputs, train=False)
-        _, metrics = motion_prior_loss(pred, targets, batch.valid, cfg.loss)
-        return {**{k: metrics[k] for k in keys}, "contact_error_m": metrics["translation_l2"]}
+        _, metrics = task.loss(model, params, batch, jax.random.PRNGKey(0), cfg, False)
+        return {k: metrics[k] for k in task.validation}
 
     return eval_step
 
@@ -698,7 +700,10 @@ def train(cfg: TrainConfig, resume: bool = False, log=print, progress: bool = Tr
         f"validation objects of the test categories; {n_dev} {jax.devices()[0].platform} device(s)"
     )
 
-    model = MotionPrior(cfg.model)
+    from mjx_iad import tasks
+
+    task = tasks.get(cfg.task)
+    model = task.network(cfg.model)
     tx, _ = make_optimizer(cfg)
     state = put_global(init_state(model, tx, cfg), replicated)
     n_params = sum(x.size for x in jax.tree_util.tree_leaves(state.params))
@@ -735,7 +740,7 @@ def train(cfg: TrainConfig, resume: bool = False, log=print, progress: bool = Tr
     # The library is an argument, not a closure: closed-over global arrays that span other
     # processes' devices cannot be baked into a multi-host program.
     def generate(key, library, states, actions):
-        return engine.generate(key, library, states, actions, cfg.chunk)
+        return task.generate(engine, key, library, states, actions, cfg)
 
     data_key = jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 7)
     gen_uniform = jax.jit(
@@ -760,11 +765,11 @@ def train(cfg: TrainConfig, resume: bool = False, log=print, progress: bool = Tr
     val_batch = jax.jit(
         lambda key, library: generate(key, library, cfg.val_states, cfg.val_actions), out_shardings=sharded
     )(put_global(jax.random.PRNGKey(cfg.seed + 12345), replicated), val_lib)
-    online = cfg.online_fraction > 0 and cfg.online_after < cfg.steps
+    online = task.online and cfg.online_fraction > 0 and cfg.online_after < cfg.steps
 
     metrics_log = MetricsLog(out, start)
     summary: dict = {"params": int(n_params), "devices": n_dev, "platform": jax.devices()[0].platform}
-    pairs = cfg.pairs_per_step
+    pairs = cfg.pairs_per_step if task.actions else cfg.states  # the classifier sees frames, not actions
     last_val: dict = {}
 
     def validate(step):
@@ -856,8 +861,10 @@ def train(cfg: TrainConfig, resume: bool = False, log=print, progress: bool = Tr
         state.params,
         cfg.model,
         engine.cfg,
-        out / "motion_prior",
+        out / cfg.task,
+        task=cfg.task,
         card={
+            "model": cfg.task,
             "command": " ".join(["python", *sys.argv])
             if sys.argv and sys.argv[0].endswith("train.py")
             else None,
@@ -884,9 +891,10 @@ def train(cfg: TrainConfig, resume: bool = False, log=print, progress: bool = Tr
     (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float) + "\n")
     try:
         plot_curves(out)
-        plot_predictions(
-            model, state.params, jax.device_get(val_batch), val_meta, cfg, out / "predictions.png"
-        )
+        if cfg.task == "motion_prior":
+            plot_predictions(
+                model, state.params, jax.device_get(val_batch), val_meta, cfg, out / "predictions.png"
+            )
     except Exception as e:  # figures must never lose a finished run
         log(f"warning: figures failed: {e}")
     return summary
@@ -908,14 +916,26 @@ def plot_curves(out: Path) -> None:
     val = list(csv.DictReader((out / "validation.csv").open())) if (out / "validation.csv").is_file() else []
     steps = [int(r["step"]) for r in rows]
     names = ("loss", "mask_bce", "geodesic", "translation_l2", "end_state_bce", "confidence_term")
-    terms = [k for k in names if k in rows[0]] or [k for k in rows[0] if k.startswith("loss")]
+    terms = [k for k in names if k in rows[0]] or [
+        k for k in rows[0] if k == "loss" or k.endswith(("_bce", "_ce", "_loss"))
+    ]
     fig, axes = plt.subplots(1, 3, figsize=(15, 3.8))
     for k in terms:
         axes[0].plot(steps, [float(r[k]) for r in rows], label=k, lw=1)
     axes[0].set_xlabel("step")
-    axes[0].set_title("training loss (Eq. 6) and its terms")
+    axes[0].set_title("training loss and its terms")
     axes[0].legend(fontsize=7)
-    if val:
+    if val and "transform_mse" not in val[0]:  # a baseline's network: its own validation metrics
+        vs = [int(r["step"]) for r in val]
+        for ax, unit in ((axes[1], False), (axes[2], True)):
+            for k in (k for k in val[0] if k != "step"):
+                ys = [float(r[k]) for r in val]
+                if (max(ys) <= 1.0 and min(ys) >= 0.0) == unit:
+                    ax.plot(vs, ys, "o-", label=k)
+            if ax.get_legend_handles_labels()[0]:
+                ax.legend(fontsize=8)
+            ax.set_title("validation (test categories)" + (": rates" if unit else ""))
+    elif val:
         vs = [int(r["step"]) for r in val]
         axes[1].plot(vs, [float(r["transform_mse"]) for r in val], "o-", label="transform MSE")
         axes[1].set_yscale("log")

@@ -58,6 +58,10 @@ class LoadedPrior:
     engine_config: Any  # mjx_iad.sim.interaction.EngineConfig the prior was trained with
     card: dict
     path: Path
+    task: str = "motion_prior"  # which network (mjx_iad.tasks): motion_prior, where2act, classifier
+
+
+LoadedNetwork = LoadedPrior  # any task's bundle loads into the same record
 
 
 def export(
@@ -67,6 +71,7 @@ def export(
     path: str | Path,
     card: dict | None = None,
     dtype: str = "float32",
+    task: str = "motion_prior",
 ) -> Path:
     """Write the bundle to ``path`` (atomically: the old bundle stays until the new one is complete)."""
     params = jax.device_get(params)
@@ -75,14 +80,24 @@ def export(
     path = Path(path)
     with atomic_folder(path) as tmp:
         (tmp / "params.msgpack").write_bytes(serialization.msgpack_serialize(params))
-        doc = {"model": model_cfg.to_dict(), "engine": dataclasses.asdict(engine_cfg), "param_dtype": dtype}
+        doc = {
+            "task": task,
+            "model": model_cfg.to_dict(),
+            "engine": dataclasses.asdict(engine_cfg),
+            "param_dtype": dtype,
+        }
         (tmp / "config.json").write_text(json.dumps(doc, indent=1) + "\n")
         (tmp / "card.json").write_text(json.dumps(card or {}, indent=1, default=float) + "\n")
     return path
 
 
-def load(path: str | Path) -> LoadedPrior:
-    """Load a bundle written by :func:`export`; parameters come back as float32 host arrays."""
+def load(path: str | Path, task: str | None = "motion_prior") -> LoadedPrior:
+    """Load a bundle written by :func:`export`; parameters come back as float32 host arrays.
+
+    ``task`` is the network the caller expects (``None``: whichever the bundle holds); a bundle of
+    another network is refused with a clear error. Bundles written before tasks existed are motion priors.
+    """
+    from mjx_iad import tasks
     from mjx_iad.sim.interaction import EngineConfig
 
     path = Path(path)
@@ -97,7 +112,15 @@ def load(path: str | Path) -> LoadedPrior:
             )
     try:
         doc = json.loads((path / "config.json").read_text())
-        cfg = MotionPriorConfig.from_dict(doc["model"])
+        found = doc.get("task", "motion_prior")
+        if task is not None and found != task:
+            raise InputError(
+                path,
+                None,
+                f"this bundle holds a {found!r} network, not a {task!r} one",
+                f"pass the {task} bundle (train.py --model {task} writes OUT/{task})",
+            )
+        cfg = tasks.model_config_from_dict(found, doc["model"])
         engine_cfg = config_from_dict(EngineConfig, doc.get("engine", {}))
         params = serialization.msgpack_restore((path / "params.msgpack").read_bytes())
     except (ValueError, KeyError, TypeError) as e:
@@ -109,4 +132,4 @@ def load(path: str | Path) -> LoadedPrior:
         ) from None
     params = jax.tree_util.tree_map(lambda x: np.asarray(x, np.float32), params)
     card = json.loads((path / "card.json").read_text()) if (path / "card.json").is_file() else {}
-    return LoadedPrior(MotionPrior(cfg), params, cfg, engine_cfg, card, path)
+    return LoadedPrior(tasks.get(found).network(cfg), params, cfg, engine_cfg, card, path, found)
