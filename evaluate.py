@@ -1,7 +1,7 @@
 """CPU evaluation entry point: interactive anomaly detection on a benchmark, in C MuJoCo.
 
     python evaluate.py --bench DIR --out OUT [--checkpoint CKPT] [--split test_seen|test_unseen|all]
-                       [--method ours|oracle-anticipation|random] [--observed flow|true]
+                       [--method ours|oracle-anticipation|random|A|B|C|D|E|all] [--observed flow|true]
                        [--frames-per-action K] [--workers K] [--batch B] [--limit N] [--video] [--seed S]
 
 For every test object of the benchmark (``python -m mjx_iad.benchmark build -o DIR --convert``): plan
@@ -43,7 +43,17 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument(
         "--checkpoint",
         default=None,
-        help="motion-prior bundle for --method ours (default assets/checkpoints/motion_prior)",
+        help="motion-prior bundle for --method ours and E (default assets/checkpoints/motion_prior)",
+    )
+    ap.add_argument(
+        "--where2act",
+        default=None,
+        help="Where2Act-style bundle for baselines C, D, E (default assets/checkpoints/where2act)",
+    )
+    ap.add_argument(
+        "--classifier",
+        default=None,
+        help="frame-classifier bundle for baselines A, B, C (default assets/checkpoints/classifier)",
     )
     ap.add_argument(
         "--split",
@@ -53,11 +63,15 @@ def _parser() -> argparse.ArgumentParser:
     )
     ap.add_argument(
         "--method",
-        choices=("ours", "oracle-anticipation", "random"),
+        choices=("ours", "oracle-anticipation", "random", "A", "B", "C", "D", "E", "all"),
         default="ours",
         help="ours: motion-prior planning and anticipation; oracle-anticipation: a kinematic policy "
         "anticipated by simulating the normal twin (an upper bound); random: random actions "
-        "(baseline B's sampler) anticipated by the normal twin (default ours)",
+        "anticipated by the normal twin; the paper's baselines: A no interaction + frame classifier, "
+        "B random interaction + classifier, C Where2Act actions + classifier, D Where2Act + joint "
+        "heuristics (observed motion vs predicted joint), E Where2Act actions + the motion prior's "
+        "anticipation; all: A-E, ours and oracle-anticipation into OUT/METHOD with a side-by-side "
+        "OUT/table.md and OUT/auroc_vs_steps.png (default ours)",
     )
     ap.add_argument(
         "--observed",
@@ -115,44 +129,64 @@ def main(argv: list[str] | None = None) -> int:
     from mjx_iad import evaluation
 
     out = Path(args.out or "runs/eval")
-    try:
-        from mjx_iad.execution import ExecutionConfig
+    methods = list(evaluation.COMPARED) if args.method == "all" else [args.method]
+    networks = {"where2act": args.where2act, "classifier": args.classifier, "motion_prior": args.checkpoint}
+    summaries, errors = {}, 0
+    for method in methods:
+        try:
+            from mjx_iad.execution import ExecutionConfig
 
-        cfg = evaluation.LoopConfig(
-            method=args.method,
-            observed=args.observed,
-            seed=args.seed,
-            video=args.video,
-            figures=not args.no_figures,
-            execution=ExecutionConfig(frames_per_action=args.frames_per_action),
+            cfg = evaluation.LoopConfig(
+                method=method,
+                observed=args.observed,
+                seed=args.seed,
+                video=args.video,
+                figures=not args.no_figures,
+                execution=ExecutionConfig(frames_per_action=args.frames_per_action),
+            )
+            summary = evaluation.run_benchmark(
+                args.bench,
+                out / method if args.method == "all" else out,
+                cfg,
+                args.checkpoint,
+                args.split,
+                args.limit,
+                args.workers,
+                args.batch,
+                progress=not args.quiet,
+                log=lambda m: print(m, file=sys.stderr),
+                networks=networks,
+            )
+        except InputError as e:
+            print(f"evaluate: error ({method}): {e}", file=sys.stderr)
+            return 2
+        summaries[method] = summary
+        errors += summary["errors"]
+        a = summary["auroc"]
+
+        def pct(x):
+            return "n/a" if x is None else f"{x:.1f}"
+
+        print(
+            f"{method} ({args.observed}): AUROC test_seen {pct(a['test_seen'])}, test_unseen "
+            f"{pct(a['test_unseen'])}; ASR {pct(summary['asr'])}, PSR {pct(summary['psr'])}; "
+            f"{summary['objects']} objects, {summary['seconds_per_object']} s per object (median)"
         )
-        summary = evaluation.run_benchmark(
-            args.bench,
-            out,
-            cfg,
-            args.checkpoint,
-            args.split,
-            args.limit,
-            args.workers,
-            args.batch,
-            progress=not args.quiet,
-            log=lambda m: print(m, file=sys.stderr),
+    if args.method == "all":
+        import json
+
+        from mjx_iad.model import checkpoint
+
+        prior = checkpoint.load(args.checkpoint or evaluation.DEFAULT_CHECKPOINT)
+        (out / "table.md").write_text(
+            evaluation.comparison_table(summaries, prior.card.get("validation", {}))
         )
-    except InputError as e:
-        print(f"evaluate: error: {e}", file=sys.stderr)
-        return 2
-    a = summary["auroc"]
-
-    def pct(x):
-        return "n/a" if x is None else f"{x:.1f}"
-
-    print(
-        f"{args.method} ({args.observed}): AUROC test_seen {pct(a['test_seen'])}, test_unseen {pct(a['test_unseen'])}; "
-        f"ASR {pct(summary['asr'])}, PSR {pct(summary['psr'])}; {summary['objects']} objects, "
-        f"{summary['seconds_per_object']} s per object (median); wrote {out / 'summary.json'}, "
-        f"{out / 'scores.csv'}, {out / 'table.md'}"
-    )
-    return 1 if summary["errors"] else 0
+        (out / "summary.json").write_text(json.dumps(summaries, indent=1, default=float) + "\n")
+        evaluation.plot_methods_vs_steps(summaries, out / "auroc_vs_steps.png")
+        print(f"wrote {out / 'table.md'}, {out / 'summary.json'}, {out / 'auroc_vs_steps.png'}")
+    else:
+        print(f"wrote {out / 'summary.json'}, {out / 'scores.csv'}, {out / 'table.md'}")
+    return 1 if errors else 0
 
 
 def _random_asr(ap: argparse.ArgumentParser, args) -> int:

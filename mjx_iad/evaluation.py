@@ -60,10 +60,11 @@ import numpy as np
 
 from converters.errors import InputError
 from mjx_iad.anticipation import AnticipationConfig
+from mjx_iad.baselines import BASELINES, BaselineConfig
 from mjx_iad.execution import ExecutionConfig
 from mjx_iad.observe.flow import FlowConfig
 
-METHODS = ("ours", "oracle-anticipation", "random")
+METHODS = ("ours", "oracle-anticipation", "random", "A", "B", "C", "D", "E")  # A-E: mjx_iad.baselines
 OBSERVED = ("flow", "true")
 SPLITS = ("test_seen", "test_unseen", "all")
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[1] / "assets" / "checkpoints" / "motion_prior"
@@ -77,6 +78,7 @@ class LoopConfig:
     anticipation: AnticipationConfig = field(default_factory=AnticipationConfig)
     execution: ExecutionConfig = field(default_factory=ExecutionConfig)
     flow: FlowConfig = field(default_factory=FlowConfig)
+    baseline: BaselineConfig = field(default_factory=BaselineConfig)  # A-E: budget and action sampling
     flow_region: str = "tracked"  # "tracked" (the part's points moved by its observed motion) | "moving"
     cloud_points: int = 4096  # S_0 size for the twin methods (ours uses the prior's training N)
     trajectory_points: int = 512  # part points whose trajectories are compared (seeded subset)
@@ -573,7 +575,9 @@ def evaluate_objects(
 
     rows_by_id = rows_by_id or {r["id"]: r for r in rows}
     cache = cache or (out / "twins" if out else Path(".twins"))
-    if prior is not None:
+    if cfg.method in BASELINES:
+        camera, num_points = CameraConfig(), cfg.cloud_points
+    elif prior is not None:
         camera = prior.engine_config.camera
         num_points = prior.num_points
     else:
@@ -599,6 +603,11 @@ def evaluate_objects(
                 plan = plans[i]
                 parts, actions = run_ours(prep, plan, cfg)
                 extra = {"stop_reason": plan.stop_reason, "scoring_calls": plan.scoring_calls}
+            elif cfg.method in BASELINES:
+                from mjx_iad.baselines import run_baseline
+
+                parts, actions = run_baseline(prep, cfg, prior, cfg.baseline)
+                extra = {}
             else:
                 xml = twin_model(bench, prep.row, rows_by_id, cache)
                 twin = Scene(xml, (prep.scene.azimuth, prep.scene.altitude), prep.scene.camera, cfg.execution)
@@ -713,7 +722,9 @@ def compilation_cache_dir() -> Path:
     return Path(os.environ.get("MJX_IAD_CACHE", Path.home() / ".cache" / "mjx_iad")) / "jax"
 
 
-def _init_worker(bench: str, cfg_json: str, checkpoint: str | None, out: str, threads: int | None) -> None:
+def _init_worker(
+    bench: str, cfg_json: str, checkpoint: str | None, out: str, threads: int | None, nets_json: str = "{}"
+) -> None:
     if threads:
         os.environ["XLA_FLAGS"] = (
             os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false "
@@ -733,6 +744,10 @@ def _init_worker(bench: str, cfg_json: str, checkpoint: str | None, out: str, th
         out=Path(out),
         prior=Prior.load(checkpoint, cfg.anticipation) if cfg.method == "ours" else None,
     )
+    if cfg.method in BASELINES:
+        from mjx_iad.baselines import Networks
+
+        _WORKER["prior"] = Networks(cfg.method, json.loads(nets_json))
     from mjx_iad.benchmark import read_manifest
 
     _WORKER["rows_by_id"] = {r["id"]: r for r in read_manifest(bench)}
@@ -766,6 +781,7 @@ def run_benchmark(
     batch: int = 1,
     progress: bool = True,
     log=print,
+    networks: dict[str, str] | None = None,
 ) -> dict:
     """Evaluate a benchmark into ``out`` (resumable); returns the summary (also written to OUT/summary.json)."""
     from concurrent.futures import ProcessPoolExecutor
@@ -788,9 +804,14 @@ def run_benchmark(
         from mjx_iad.model import checkpoint as checkpoint_module
 
         checkpoint_module.load(ckpt)  # fail early, with the bundle's own message, if it is missing or broken
+    nets = {}
+    if cfg.method in BASELINES:
+        from mjx_iad.baselines import Networks
+
+        nets = Networks(cfg.method, networks).paths  # fail early on a missing or wrong bundle
     run = {
         "config": cfg.to_dict(),
-        "checkpoint": str(ckpt.resolve()) if ckpt else None,
+        "checkpoint": str(ckpt.resolve()) if ckpt else (json.dumps(nets, sort_keys=True) if nets else None),
         "bench": str(bench.resolve()),
     }
     run_file = out / "run.json"
@@ -824,6 +845,7 @@ def run_benchmark(
             str(ckpt) if ckpt else None,
             str(out),
             1 if workers > 1 else None,
+            json.dumps(nets),
         )
         bar = _progress(len(todo), progress)
         if workers <= 1:
@@ -1101,6 +1123,93 @@ def plot_steps(summary: dict, path: Path) -> None:
     if ax.get_legend_handles_labels()[0]:
         ax.legend()
     ax.set_title("AUROC vs interaction steps (paper Fig. 5)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+# ---------------------------------------------------------------------------------------------
+# All methods side by side (issue 11: the Table 1 / Table 2 report)
+# ---------------------------------------------------------------------------------------------
+
+COMPARED = ("A", "B", "C", "D", "E", "ours", "oracle-anticipation")
+
+
+def comparison_table(summaries: dict[str, dict], prior_metrics: dict | None = None) -> str:
+    """OUT/table.md of ``evaluate.py --method all``: one row per method (A-E, ours, oracle-anticipation).
+
+    Table 1 style: AUROC (%) per test category (mean over categories per split); Table 2 style:
+    the motion prior's MSE / mIoU (its card's validation: ours and E use it), ASR, PSR.
+    """
+
+    def f(x, digits=1):
+        return "—" if x is None or (isinstance(x, float) and not np.isfinite(x)) else f"{x:.{digits}f}"
+
+    methods = [m for m in COMPARED if m in summaries] + [m for m in summaries if m not in COMPARED]
+    cats = sorted({c for s in summaries.values() for c in s["auroc"]["per_category"]})
+    lines = [
+        "The benchmark is the project's procedural stand-in for PartNet-IAD (not public): numbers are "
+        "not comparable with the paper's Table 1.",
+        "",
+        "| method | AUROC seen | AUROC unseen | " + " | ".join(cats) + " |",
+        "|---|---|---|" + "---|" * len(cats),
+    ]
+    for m in methods:
+        a = summaries[m]["auroc"]
+        per = [f(a["per_category"].get(c)) for c in cats]
+        lines.append(f"| {m} | {f(a['test_seen'])} | {f(a['test_unseen'])} | " + " | ".join(per) + " |")
+    pm = prior_metrics or {}
+    lines += [
+        "",
+        "| method | MSE | mIoU | ASR (%) | PSR (%) | steps / object | s / object |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for m in methods:
+        s = summaries[m]
+        uses_prior = m in ("ours", "E")
+        mse = f(pm.get("transform_mse"), 3) if uses_prior else "—"
+        iou = f(pm.get("mask_iou"), 2) if uses_prior else "—"
+        lines.append(
+            f"| {m} | {mse} | {iou} | {f(s['asr'])} | {f(s['psr'])} | {f(s['steps_per_object'], 1)} | "
+            f"{f(s['seconds_per_object'], 2)} |"
+        )
+    ours = summaries.get("ours")
+    if ours:
+        lines.append("")
+        for m in methods:
+            if m in ("ours", "oracle-anticipation"):
+                continue
+            b = summaries[m]["auroc"]
+            parts = []
+            for split in ("test_seen", "test_unseen"):
+                if ours["auroc"].get(split) is not None and b.get(split) is not None:
+                    parts.append(f"{split} {ours['auroc'][split] - b[split]:+.1f}")
+            if parts:
+                lines.append(f"- ours vs {m}: " + ", ".join(parts) + " AUROC points")
+    return "\n".join(lines) + "\n"
+
+
+def plot_methods_vs_steps(summaries: dict[str, dict], path: Path) -> None:
+    """AUROC vs interaction steps for every method (paper Fig. 5), one panel per test split."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.4), sharey=True)
+    for ax, split in zip(axes, ("test_seen", "test_unseen"), strict=True):
+        for m, s in summaries.items():
+            values = s["auroc"]["vs_steps"].get(split)
+            if values:
+                v = np.array([np.nan if x is None else x for x in values], float)
+                ax.plot(np.arange(1, len(v) + 1), v, "-o", ms=2.5, label=m)
+        ax.set_title(split)
+        ax.set_xlabel("interaction steps per part")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("AUROC (%)")
+    if axes[0].get_legend_handles_labels()[0]:
+        axes[0].legend(fontsize=7)
+    fig.suptitle("AUROC vs interaction steps (paper Fig. 5)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
