@@ -132,6 +132,8 @@ def main(argv: list[str] | None = None) -> int:
                 "online": args.online,
             }
             rows.append(row)
+            if args.json:  # after every row: a run cut short keeps what it measured
+                Path(args.json).write_text(json.dumps(rows, indent=1) + "\n")
             print(
                 f"devices {n_dev} K {k}: {row['pairs_per_s']:,.0f} pairs/s, generator share "
                 f"{row['generator_share']:.2f}, step {row['step_ms']:.1f} ms",
