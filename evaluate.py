@@ -97,6 +97,12 @@ def _parser() -> argparse.ArgumentParser:
         help="objects per worker task whose motion-prior calls are batched together (default 1)",
     )
     ap.add_argument("--limit", type=int, default=None, help="evaluate only the first N objects of the split")
+    ap.add_argument(
+        "--per-category",
+        type=int,
+        default=None,
+        help="evaluate only the first N objects of each category in each split (a stratified subset)",
+    )
     ap.add_argument("--video", action="store_true", help="also write OUT/videos/<id>.mp4 of each interaction")
     ap.add_argument("--no-figures", action="store_true", help="skip the per-object trajectory figures")
     ap.add_argument(
@@ -123,9 +129,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.bench is None:
         return _random_asr(ap, args)
     if min(args.workers, args.batch, args.frames_per_action) < 1 or (
-        args.limit is not None and args.limit < 1
+        (args.limit is not None and args.limit < 1)
+        or (args.per_category is not None and args.per_category < 1)
     ):
-        ap.error("--workers, --batch, --frames-per-action and --limit must be positive")
+        ap.error("--workers, --batch, --frames-per-action, --limit and --per-category must be positive")
     from mjx_iad import evaluation
 
     out = Path(args.out or "runs/eval")
@@ -156,6 +163,7 @@ def main(argv: list[str] | None = None) -> int:
                 progress=not args.quiet,
                 log=lambda m: print(m, file=sys.stderr),
                 networks=networks,
+                per_category=args.per_category,
             )
         except InputError as e:
             print(f"evaluate: error ({method}): {e}", file=sys.stderr)

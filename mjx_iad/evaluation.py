@@ -118,12 +118,25 @@ def object_seed(object_id: str, seed: int) -> int:
 # ---------------------------------------------------------------------------------------------
 
 
-def select_rows(rows: list[dict], split: str, limit: int | None = None) -> list[dict]:
-    """The test rows of ``split`` (``all``: both test splits) in manifest order, the first ``limit``."""
+def select_rows(
+    rows: list[dict], split: str, limit: int | None = None, per_category: int | None = None
+) -> list[dict]:
+    """The test rows of ``split`` (``all``: both test splits) in manifest order, the first ``limit``;
+    with ``per_category``, only the first that many objects of each (split, category): a stratified
+    subset that keeps every category in the per-category AUROC mean."""
     if split not in SPLITS:
         raise InputError(None, "--split", f"unknown split {split!r}", f"use one of {', '.join(SPLITS)}")
     keep = ("test_seen", "test_unseen") if split == "all" else (split,)
     out = [r for r in rows if r.get("split") in keep]
+    if per_category is not None:
+        seen: dict[tuple, int] = {}
+        kept = []
+        for r in out:
+            key = (r.get("split"), r.get("category"))
+            seen[key] = seen.get(key, 0) + 1
+            if seen[key] <= per_category:
+                kept.append(r)
+        out = kept
     return out[:limit] if limit is not None else out
 
 
@@ -782,6 +795,7 @@ def run_benchmark(
     progress: bool = True,
     log=print,
     networks: dict[str, str] | None = None,
+    per_category: int | None = None,
 ) -> dict:
     """Evaluate a benchmark into ``out`` (resumable); returns the summary (also written to OUT/summary.json)."""
     from concurrent.futures import ProcessPoolExecutor
@@ -790,7 +804,7 @@ def run_benchmark(
     from mjx_iad.benchmark import read_manifest
 
     bench, out = Path(bench), Path(out)
-    rows = select_rows(read_manifest(bench), split, limit)
+    rows = select_rows(read_manifest(bench), split, limit, per_category)
     if not rows:
         raise InputError(
             bench / "manifest.jsonl",

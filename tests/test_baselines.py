@@ -149,3 +149,19 @@ def test_comparison_table_lists_every_method_and_the_margin():
     assert "ours vs E: test_seen +1.0, test_unseen +1.0 AUROC points" in table
     assert "| ours | 0.040 | 0.80 |" in table and "| A | — | — |" in table
     assert "procedural" in table
+
+
+def test_per_category_subset_keeps_every_category():
+    from mjx_iad.evaluation import select_rows
+
+    rows = [
+        {"id": f"{s}{c}{i}", "split": s, "category": c}
+        for s in ("test_seen", "test_unseen", "train")
+        for c in "XYZ"
+        for i in range(5)
+    ]
+    sub = select_rows(rows, "all", per_category=2)
+    assert [r["id"] for r in sub] == [
+        f"{s}{c}{i}" for s in ("test_seen", "test_unseen") for c in "XYZ" for i in range(2)
+    ]
+    assert len(select_rows(rows, "test_unseen", limit=4, per_category=3)) == 4
