@@ -622,9 +622,11 @@ class _Budget:
     """``--time-budget``: the schedule's horizon from the measured step time, and when to stop.
 
     The step time is measured over ``window`` steps after the first (compiling) ones, and measured
-    again once online sampling starts (its generator also runs the model). The horizon leaves a
-    reserve for the last validation, checkpoint, export and figures. Only the cosine part of the
-    schedule depends on the horizon, and it is set during the warm-up.
+    again once online sampling starts (its generator also runs the model). Then, a quarter of the
+    remaining steps later each time, the mean step time since the last measurement (validations
+    included) re-fits the horizon, so a machine that slows down (shared cores) still ends on time.
+    The horizon leaves a reserve for the last validation, checkpoint, export and figures. Only the
+    cosine part of the schedule depends on the horizon; it is first set during the warm-up.
     """
 
     def __init__(self, cfg: TrainConfig, t_start: float, t_val: float, start: int, log, window: int = 20):
@@ -638,9 +640,29 @@ class _Budget:
             self.marks.append(max(first, cfg.online_after + 3))
         self._t0: float | None = None
         self._mark: int | None = None
+        self._since: tuple[int, float] | None = None  # (step, time) of the last measurement
+        self._recheck: int | None = None
+
+    def _set(self, step: int, t_step: float, left: float) -> int | None:
+        horizon = int(min(self.cfg.steps, step + max(left, 0.0) / t_step))
+        self._recheck = step + max(5 * self.window, (horizon - step) // 4)
+        if self.horizon is None or horizon < 0.97 * self.horizon or horizon > 1.03 * self.horizon:
+            self.log(
+                f"time budget: {t_step * 1e3:.0f} ms/step at step {step}, {left:.0f} s left -> the "
+                f"schedule ends at step {horizon}"
+            )
+            self.horizon = horizon
+            return horizon
+        return None
 
     def update(self, step: int, metrics) -> int | None:
         """Call after each step; returns a new horizon when one is set, else None."""
+        if self._mark is None and not (self.marks and step == self.marks[0]) and step == self._recheck:
+            jax.block_until_ready(metrics)
+            now = time.perf_counter()
+            since_step, since_t = self._since
+            left = self.cfg.time_budget_s - (now - self.t_start) - self.reserve
+            return self._set(step, (now - since_t) / max(step - since_step, 1), left)
         if self.marks and step == self.marks[0]:
             jax.block_until_ready(metrics)
             self._t0, self._mark = time.perf_counter(), step
@@ -650,15 +672,9 @@ class _Budget:
             now = time.perf_counter()
             t_step = (now - self._t0) / self.window + self.t_val / max(self.cfg.validate_every, 1)
             left = self.cfg.time_budget_s - (now - self.t_start) - self.reserve
-            horizon = int(min(self.cfg.steps, step + max(left, 0.0) / t_step))
             self._mark = None
-            if self.horizon is None or horizon < 0.97 * self.horizon or horizon > 1.03 * self.horizon:
-                self.log(
-                    f"time budget: {t_step * 1e3:.0f} ms/step at step {step}, {left:.0f} s left -> the "
-                    f"schedule ends at step {horizon}"
-                )
-                self.horizon = horizon
-                return horizon
+            self._since = (step, now)
+            return self._set(step, t_step, left)
         return None
 
     def out_of_time(self) -> bool:

@@ -231,6 +231,11 @@ def test_time_budget_fits_the_schedule_and_stops_in_time(monkeypatch):
     clock["t"] = 26.0  # 0.3 s/step now
     assert budget.update(73, {}) == 73 + int((200 - 26 - 33) / 0.31)
     assert not budget.out_of_time()
+    # a quarter of the remaining steps later the machine has slowed to 0.5 s/step: re-fitted
+    recheck = 73 + (73 + int((200 - 26 - 33) / 0.31) - 73) // 4
+    clock["t"] = 26.0 + 0.5 * (recheck - 73)
+    assert budget.update(recheck - 1, {}) is None
+    assert budget.update(recheck, {}) == recheck + int((200 - clock["t"] - 33) / 0.5)
     clock["t"] = 168.0
     assert budget.out_of_time()
     short = training._Budget(dataclasses.replace(cfg, steps=100), 0.0, 1.0, 0, lambda *a: None)
