@@ -290,3 +290,25 @@ def test_objects_of_test_categories_are_refused(tmp_path, two_link_model):
     (tmp_path / "empty").mkdir()
     with pytest.raises(InputError, match="no object folders"):
         training.training_objects(dataclasses.replace(cfg, object_dir=str(tmp_path / "empty")), tmp_path)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task", ["where2act", "classifier"])
+def test_the_same_loop_trains_the_baselines_networks(task, tmp_path, compile_cache):
+    """train.py --model where2act|classifier: the one loop runs, logs, validates and exports a loadable bundle."""
+    from converters.errors import InputError
+    from mjx_iad import tasks
+
+    spec = tasks.get(task)
+    cfg = dataclasses.replace(
+        tiny_config(tmp_path, steps=3, validate_every=3), task=task, model=spec.model_config("small")
+    )
+    summary = training.train(cfg, progress=False, log=lambda *a: None)
+    assert summary["step"] == 3 and set(summary["validation"]) == set(spec.validation)
+    rows = list(csv.DictReader((tmp_path / "run" / "metrics.csv").open()))
+    assert [int(r["step"]) for r in rows] == [1, 2, 3] and all(np.isfinite(float(r["loss"])) for r in rows)
+    bundle = model_checkpoint.load(tmp_path / "run" / task, task=task)
+    assert bundle.task == task and bundle.config == cfg.model and bundle.card["model"] == task
+    with pytest.raises(InputError, match=f"holds a '{task}' network"):
+        model_checkpoint.load(tmp_path / "run" / task)  # the default expects a motion prior
+    assert training.load_config(tmp_path / "run").task == task
