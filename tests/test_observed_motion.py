@@ -204,3 +204,113 @@ def test_a_part_that_does_not_move_gives_the_identity(scenes):
         s["frames"][0],
     )
     assert est.moved and rot < 0.5 and err < 0.005, (rot, err)
+
+
+# ---------------------------------------------------------------------------------------------
+# Depth refinement (point-to-plane ICP after flow + RANSAC)
+# ---------------------------------------------------------------------------------------------
+
+# Door turns of 17-20 degrees (joint values in rad, before -> after): one action of the AD loop.
+DOOR_TURNS = [(0.5, 0.85), (1.0, 1.3), (0.3, 0.6)]
+
+
+@pytest.fixture(scope="module")
+def textureless_door(two_link_model):
+    """Frames before/after each door turn of DOOR_TURNS with the door drawn in one flat colour (no
+    texture: flow sees only its outline), and the true motion."""
+    m = mujoco.MjModel.from_xml_path(str(two_link_model))
+    door = m.body("link_1").id
+    on_door = m.geom_bodyid == door
+    m.geom_matid[on_door] = -1
+    m.geom_rgba[on_door] = [0.6, 0.6, 0.6, 1.0]
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, 0)
+    mujoco.mj_forward(m, d)
+    lo, hi = visual_bounds(m, d)
+    adr = m.jnt_qposadr[m.body_jntadr[door]]
+    out = []
+    with RgbdRenderer(m, CAMERA) as renderer:
+        for q0, q1 in DOOR_TURNS:
+            qpos0, qpos1 = m.key_qpos[0].copy(), m.key_qpos[0].copy()
+            qpos0[adr], qpos1[adr] = q0, q1
+            frames = []
+            for q in (qpos0, qpos1):
+                d.qpos[:] = q
+                mujoco.mj_forward(m, d)
+                frames.append(renderer.render(d, (lo + hi) / 2, *VIEW))
+            out.append(
+                {"dq": q1 - q0, "frames": frames, "true": flow.true_motion(m, qpos0, qpos1, door, frames[0])}
+            )
+    return out
+
+
+def test_icp_recovers_a_textureless_door_turn_that_flow_misses(textureless_door):
+    """From the door's mask (as the AD loop tracks it): refined within 2 degrees / 1 cm of the true turn
+    on every case, and never worse than flow alone, while flow alone misses by more than 1 cm."""
+    flow_errors = []
+    for s in textureless_door:
+        f0, f1 = s["frames"]
+        mask = s["true"].inliers
+        assert np.degrees(s["dq"]) > 15
+        flow_only = flow.observed_motion(f0, f1, CAMERA, mask, flow.FlowConfig(icp=False))
+        refined = flow.observed_motion(f0, f1, CAMERA, mask)
+        rot_f, err_f = _errors(flow_only.transform, s["true"], f0)
+        rot, err = _errors(refined.transform, s["true"], f0)
+        flow_errors.append(err_f)
+        assert refined.moved and refined.refined_from and rot < 2 and err < 0.01, (s["dq"], rot, err)
+        assert err <= err_f + 1e-3, (s["dq"], err, err_f)
+        # The inliers are the region points ICP paired: on the door.
+        assert refined.inliers.sum() > 0.5 * mask.sum() and not (refined.inliers & ~mask).any()
+    assert max(flow_errors) > 0.01, flow_errors  # the case is one flow alone does get wrong
+
+
+def test_icp_from_the_identity_finds_the_turn(textureless_door):
+    """With no flow estimate at all (start = identity, as when flow sees nothing move), the identity
+    and hinge starts recover the 17-20 degree turn; a start already at the truth stays near it."""
+    for s in textureless_door:
+        f0, f1 = s["frames"]
+        mask = s["true"].inliers
+        result = flow.refine_motion(f0, f1, CAMERA, mask, np.eye(4))
+        rot, err = _errors(result.transform, s["true"], f0)
+        assert rot < 2 and err < 0.01, (s["dq"], result.start, rot, err)
+        assert result.pixels is not None and result.support.shape == result.pixels.shape
+        at_truth = flow.refine_motion(
+            f0, f1, CAMERA, mask, s["true"].transform, flow.FlowConfig(icp_angles=())
+        )
+        rot, err = _errors(at_truth.transform, s["true"], f0)
+        # Within a pixel footprint (1.3 cm at 5 m): edges sampled at pixel centres bias the cost that much.
+        assert at_truth.start == "flow" and rot < 0.5 and err < 0.01, (rot, err)
+
+
+def test_hinge_hypotheses_turn_about_the_region_edges():
+    """For a flat rectangle, the first four line groups each keep a different edge of the rectangle
+    fixed and turn the rest by exactly the listed angles; the last turns about the normal through the
+    centroid."""
+    # A regular grid: its principal axes are exactly the rectangle's sides.
+    u, v = (g.ravel() for g in np.meshgrid(np.linspace(0, 0.6, 31), np.linspace(0, 0.3, 16)))
+    frame = Rotation.random(random_state=4).as_matrix()
+    points = np.stack([u, v, np.zeros_like(u)], -1) @ frame.T + [0.1, -0.2, 4.0]  # (K, 3) camera frame
+    angles = (10.0, 20.0)
+    per_line = 2 * len(angles)  # +- each angle
+    hyps = flow.hinge_hypotheses(points, angles)
+    assert hyps.shape == (5 * per_line, 4, 4)
+    np.testing.assert_allclose(np.linalg.det(hyps[:, :3, :3]), 1.0, atol=1e-12)
+    turned = np.degrees(Rotation.from_matrix(hyps[:, :3, :3]).magnitude())
+    np.testing.assert_allclose(turned, np.tile(np.repeat(angles, 2), 5), atol=1e-9)
+    edges = [v == 0, v == 0.3, u == 0, u == 0.6]  # the points on each side of the rectangle
+    fixed = []
+    for group in range(4):
+        block = hyps[group * per_line : (group + 1) * per_line]
+        moved = np.einsum("hij,kj->hki", block[:, :3, :3], points) + block[:, None, :3, 3]  # (M, K, 3)
+        shift = np.linalg.norm(moved - points, axis=-1)  # (M, K)
+        held = [e for e, edge in enumerate(edges) if shift[:, edge].max() < 1e-9]
+        assert len(held) == 1, (group, held)
+        # Everything else moves: by 2 r sin(angle / 2) at distance r from the hinge line.
+        assert shift[:, ~edges[held[0]]].min() > 2 * 0.02 * np.sin(np.radians(min(angles)) / 2) - 1e-9
+        fixed += held
+    assert sorted(fixed) == [0, 1, 2, 3]  # every edge is a hinge of one group
+    c = points.mean(axis=0)
+    spin = hyps[4 * per_line :]
+    np.testing.assert_allclose(
+        spin[:, :3, :3] @ c + spin[:, :3, 3], np.broadcast_to(c, (per_line, 3)), atol=1e-12
+    )

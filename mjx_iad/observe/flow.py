@@ -10,9 +10,22 @@ backward vector at pixel y gives (P0(y + b(y)), P1(y)).
 The region is the pixels that move (flow above ``min_flow`` pixels) or, when given, a mask of frame
 0 (e.g. the predicted part mask projected into the image); with a mask, static pixels count too,
 so a part that did not move yields the identity rather than nothing. If too few correspondences
-remain, the result is the identity with ``moved=False``. :func:`true_motion` returns the same type
-from the simulator's true part motion, to separate estimator error from detection error.
-Per-action motions accumulate into a trajectory with :func:`mjx_iad.scoring.accumulate`.
+remain, the result is the identity with ``moved=False``.
+
+Depth refinement (``FlowConfig.icp``, on by default): flow cannot see motion inside a textureless
+part (the aperture problem: a uniform lid turning 20 degrees gives flow only at its outline, and the
+zero flow of its inside wins the RANSAC vote), while depth sees the part's surface move.
+:func:`refine_motion` runs a robust point-to-plane ICP (:func:`refine_icp`) of the region's frame-0
+points (back-projected depth, normals from depth) against frame 1's depth image, with projective
+data association (each moved point is projected into frame 1 and paired with the surface point that
+pixel shows, if it is an object pixel near enough: O(points), no KD-tree), from several starts: the
+flow estimate, the identity and the best few turns about the region's likely hinge lines
+(:func:`hinge_hypotheses`); the start whose result explains frame 1's depth best wins. The region is
+the mask when given, else the pixels whose flow supports the RANSAC estimate.
+
+:func:`true_motion` returns the same type from the simulator's true part motion, to separate
+estimator error from detection error. Per-action motions accumulate into a trajectory with
+:func:`mjx_iad.scoring.accumulate`.
 
 Frames and units: camera frame (OpenCV: x right, y down, z forward), metres; pixels (u right, v
 down) with pixel centres at +0.5, as :mod:`mjx_iad.observe.camera`.
@@ -20,14 +33,18 @@ down) with pixel centres at +0.5, as :mod:`mjx_iad.observe.camera`.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from dataclasses import dataclass
 
 import cv2
 import mujoco
 import numpy as np
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
 
 from mjx_iad.observe.camera import CameraConfig
+from mjx_iad.observe.depth import DepthCloudConfig, backproject, estimate_normals
 from mjx_iad.observe.render import Frame
 
 DIS_PRESETS = {
@@ -57,6 +74,33 @@ class FlowConfig:
     min_correspondences: int = 20  # fewer: the region did not (measurably) move -> identity
     max_correspondences: int = 20000  # subsample larger sets (the fit does not need more)
     seed: int = 0
+    # Depth refinement (refine_motion): point-to-plane ICP of the region against frame 1's depth from
+    # several starts, the lowest robust cost wins (measured on the small benchmark: docs/evaluation.md).
+    icp: bool = True
+    icp_multistart: bool = True  # also start from the identity
+    # Also start from the icp_hinge_starts best of the hinge hypotheses (hinge_hypotheses): turns by
+    # +-these angles (degrees) about the region's likely hinge lines, ranked by their cost at
+    # icp_hypothesis_gate before any ICP. () = none.
+    icp_angles: tuple[float, ...] = (10.0, 20.0, 30.0)
+    icp_hinge_starts: int = 4
+    icp_hypothesis_gate: float = 4.0  # pixel footprints
+    # Another start replaces the flow start only if its cost is lower by this much (squared footprints):
+    # where depth cannot tell (a round knob turning, a lid lifted off a round pot) the image decides.
+    icp_margin: float = 0.1
+    icp_points: int = 2000  # frame-0 region points the ICP moves (seeded subset of the region's pixels)
+    icp_iterations: int = 20  # Gauss-Newton steps per start (fewer when a step moves < 1e-5 m)
+    # Association gate in pixel footprints (z / focal at each point, as inlier_pixels): a pair farther
+    # apart is dropped. It holds its first value for icp_hold steps (a start 15-20 degrees off still
+    # finds its surface), then shrinks geometrically to the last value at step icp_anneal.
+    icp_gate: tuple[float, float] = (16.0, 2.0)
+    icp_hold: int = 4
+    icp_anneal: int = 10
+    icp_huber: float = 1.0  # pixel footprints: point-to-plane residuals beyond weigh 1 / |r|
+    icp_normal_cos: float = 0.5  # pairs whose normals (the source's, moved) differ by > 60 degrees: dropped
+    # Gauss-Newton directions whose curvature is below this share of the largest (a plane's in-plane
+    # slide and spin) are not updated: the start's value holds there.
+    icp_rank_tol: float = 1e-3
+    icp_min_points: int = 50  # fewer valid region points: no refinement
 
 
 @dataclass
@@ -64,10 +108,15 @@ class ObservedMotion:
     """One action's rigid motion in the camera frame: ``p_after = transform @ p_before`` (homogeneous)."""
 
     transform: np.ndarray  # (4, 4) float64, camera frame, metres
-    inliers: np.ndarray  # (H, W) bool: frame-0 pixels whose correspondence supports ``transform``
+    # (H, W) bool: frame-0 pixels whose flow correspondence supports ``transform``; after the depth
+    # refinement, the region pixels ICP paired (of its seeded subset of at most icp_points).
+    inliers: np.ndarray
     num_candidates: int  # consistent 3D correspondences the fit saw (forward + backward)
     num_inliers: int  # of those, the inliers of ``transform``
     moved: bool  # False when the region showed too few moving correspondences (transform = identity)
+    # Depth refinement: the start that won ("" off or not run, "flow", "identity", "hinge<j>"), its cost.
+    refined_from: str = ""
+    icp_cost: float = float("nan")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -288,6 +337,275 @@ def correspondences(
 
 
 # ---------------------------------------------------------------------------------------------
+# Depth refinement: point-to-plane ICP with projective data association
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class IcpResult:
+    """One ICP run: ``p_after = transform @ p_before`` (camera frame, metres) and how well it fits."""
+
+    transform: np.ndarray  # (4, 4) float64
+    cost: float  # mean robust cost per region point in squared pixel footprints (see _association_cost)
+    support: np.ndarray  # (K,) bool: the region points paired at the final gate
+    iterations: int  # Gauss-Newton steps taken to the kept iterate
+    start: str = ""  # refine_motion: the start that won: "flow", "identity" or "hinge<j>"
+    pixels: np.ndarray | None = None  # refine_motion: (K,) flat frame-0 pixel index of each region point
+
+
+class _Target:
+    """Frame 1 as an ICP target: back-projected points, object mask and normals computed on demand.
+
+    Normals come from :func:`mjx_iad.observe.depth.estimate_normals` (PCA over the pixel's neighbours
+    in 3D, oriented to the camera), only at the pixels some association asks for (a few thousand of
+    the object's tens of thousands), and are cached across iterations and starts.
+    """
+
+    def __init__(self, frame: Frame, camera: CameraConfig):
+        self.camera = camera
+        self.points = backproject(frame.depth, camera).reshape(-1, 3)  # (H*W, 3) camera frame, metres
+        self.valid = (np.isfinite(frame.depth) & (frame.body >= 0)).reshape(-1)  # (H*W,) object pixels
+        self._tree = None
+        self._normals = np.full(self.points.shape, np.nan)  # (H*W, 3)
+
+    def normals(self, pixels: np.ndarray) -> np.ndarray:
+        """(K, 3) unit normals at the flat pixel indices ``pixels`` (K,), all object pixels."""
+        todo = np.unique(pixels[np.isnan(self._normals[pixels, 0])])
+        if len(todo):
+            if self._tree is None:
+                self._tree = cKDTree(self.points[self.valid])
+            self._normals[todo] = estimate_normals(
+                self._tree.data, self.points[todo], self.camera, DepthCloudConfig(), self._tree
+            )
+        return self._normals[pixels]
+
+
+def _associate(
+    transform: np.ndarray,
+    src: np.ndarray,
+    src_normals: np.ndarray,
+    target: _Target,
+    gate: float,
+    cfg: FlowConfig,
+    normals: bool = True,
+) -> dict[str, np.ndarray]:
+    """Projective data association of the moved source points with frame 1's surface.
+
+    ``T src_i`` (camera frame) is projected into frame 1 and paired with the point its pixel shows;
+    the pair is kept where that pixel is an object pixel, the two points lie within ``gate`` pixel
+    footprints (z / focal) and the normals agree within ``cfg.icp_normal_cos``. Returns moved (K, 3),
+    the target point q (K, 3) and normal n (K, 3), the signed point-to-plane residual r = n . (T p - q)
+    (K,) in metres, the footprint (K,) and gap |q - T p| (K,) in metres and ok (K,) bool. With
+    ``normals=False`` (ranking many hypotheses cheaply) no normal is estimated: n is the moved source
+    normal and the normal check is skipped.
+    """
+    cam = target.camera
+    h, w = cam.height, cam.width
+    rot = transform[:3, :3]
+    moved = src @ rot.T + transform[:3, 3]  # (K, 3)
+    z = moved[:, 2]
+    front = z > 1e-6
+    safe = np.where(front, z, 1.0)
+    col = np.floor(cam.focal * moved[:, 0] / safe + w / 2).astype(np.int64)
+    row = np.floor(cam.focal * moved[:, 1] / safe + h / 2).astype(np.int64)
+    ok = front & (col >= 0) & (col < w) & (row >= 0) & (row < h)
+    pixel = np.where(ok, row * w + col, 0)
+    ok &= target.valid[pixel]
+    q = np.where(ok[:, None], target.points[pixel], moved)  # (K, 3); unpaired: the point itself
+    footprint = np.abs(z) / cam.focal  # (K,) metres per pixel at each moved point
+    gap = np.linalg.norm(q - moved, axis=-1)  # (K,)
+    ok &= gap <= gate * footprint
+    normal = np.zeros_like(moved)
+    if normals:
+        normal[ok] = target.normals(pixel[ok])
+        ok &= np.sum(normal * (src_normals @ rot.T), axis=-1) >= cfg.icp_normal_cos
+    else:  # scoring only: the moved source normal stands in for the target's (no PCA per pixel)
+        normal[ok] = src_normals[ok] @ rot.T
+    residual = np.where(ok, np.sum(normal * (moved - q), axis=-1), 0.0)
+    return {
+        "moved": moved,
+        "q": q,
+        "normal": normal,
+        "residual": residual,
+        "footprint": footprint,
+        "gap": gap,
+        "ok": ok,
+    }
+
+
+def _association_cost(pairs: dict[str, np.ndarray], gate: float) -> float:
+    """Mean truncated squared point-to-plane residual in pixel footprints over ALL source points.
+
+    A point without a partner (off the object, out of view, occluded, or its surface is not where
+    the transform puts it) costs the gate squared, as a residual at the gate would: a transform that
+    slides the part off its own surface in frame 1 pays for it, which point-to-plane residuals alone
+    (blind to sliding along a plane) would not.
+    """
+    r = np.abs(pairs["residual"]) / pairs["footprint"]
+    per_point = np.where(pairs["ok"], np.minimum(r, gate) ** 2, gate**2)
+    return float(np.mean(per_point))
+
+
+def _gauss_newton_step(pairs: dict[str, np.ndarray], cfg: FlowConfig) -> np.ndarray | None:
+    """(4, 4) increment dT (applied as dT @ T) of one robust point-to-plane Gauss-Newton step.
+
+    The rotation is parameterised about the paired points' centroid c and scaled by their RMS radius,
+    so the 6 unknowns are all metres and well conditioned (camera-frame points lie metres from the
+    origin, where a rotation about the origin is nearly a translation). Huber weights (scale
+    ``cfg.icp_huber`` footprints); directions the surface does not constrain (a plane's in-plane
+    motion: curvatures below ``cfg.icp_rank_tol`` of the largest) are left unchanged, so the start's value holds
+    there. None: fewer than 6 pairs.
+    """
+    ok = pairs["ok"]
+    if ok.sum() < 6:
+        return None
+    p, n, r = pairs["moved"][ok], pairs["normal"][ok], pairs["residual"][ok]  # (K, 3), (K, 3), (K,)
+    c = p.mean(axis=0)
+    arm = p - c
+    scale = max(float(np.sqrt(np.mean(np.sum(arm * arm, axis=-1)))), 1e-6)
+    jac = np.concatenate([np.cross(arm, n) / scale, n], axis=-1)  # (K, 6): d r / d (omega * scale, t)
+    s = np.abs(r) / (cfg.icp_huber * pairs["footprint"][ok])
+    weight = np.where(s <= 1.0, 1.0, 1.0 / np.maximum(s, 1e-12))  # Huber
+    hess = jac.T @ (weight[:, None] * jac)  # (6, 6)
+    grad = jac.T @ (weight * r)  # (6,)
+    vals, vecs = np.linalg.eigh(hess)
+    keep = vals > cfg.icp_rank_tol * vals[-1]
+    x = -vecs[:, keep] @ ((vecs[:, keep].T @ grad) / vals[keep])  # (6,)
+    rot = Rotation.from_rotvec(x[:3] / scale).as_matrix()
+    step = np.eye(4)
+    step[:3, :3], step[:3, 3] = rot, c - rot @ c + x[3:]
+    return step
+
+
+def _gate(iteration: int, cfg: FlowConfig) -> float:
+    """Association gate (pixel footprints) of ICP step ``iteration``: ``cfg.icp_gate[0]`` for the
+    first ``cfg.icp_hold`` steps, then geometric down to ``cfg.icp_gate[1]`` at ``cfg.icp_anneal``."""
+    first, last = cfg.icp_gate
+    if iteration < cfg.icp_hold:
+        return first
+    if iteration >= cfg.icp_anneal:
+        return last
+    return first * (last / first) ** ((iteration - cfg.icp_hold) / max(cfg.icp_anneal - cfg.icp_hold, 1))
+
+
+def refine_icp(
+    src: np.ndarray,
+    src_normals: np.ndarray,
+    target: _Target,
+    initial: np.ndarray,
+    cfg: FlowConfig = FlowConfig(),
+) -> IcpResult:
+    """Robust point-to-plane ICP of frame-0 points ``src`` (K, 3) against frame 1, from ``initial``.
+
+    src_normals (K, 3) their unit normals, ``initial`` (4, 4) the start (camera frame, metres). Per
+    step: pair by projective association (:func:`_associate`) at the gate of :func:`_gate`, then one
+    Huber-weighted Gauss-Newton step (:func:`_gauss_newton_step`); at most ``cfg.icp_iterations``
+    steps, fewer once a step at the final gate moves every point by < 1e-5 m. Gauss-Newton on a
+    robust, re-associated objective need not lower the cost every step (weakly constrained directions,
+    normals at edges), so the iterate of lowest :func:`_association_cost` at the final gate is
+    returned, the start included.
+    """
+    last = cfg.icp_gate[1]
+    transform = np.array(initial, np.float64)
+    best = None
+    for it in range(cfg.icp_iterations + 1):
+        gate = _gate(it, cfg)
+        pairs = _associate(transform, src, src_normals, target, gate, cfg)
+        # This iterate's cost at the final gate, from the same projection.
+        tight = dict(pairs, ok=pairs["ok"] & (pairs["gap"] <= last * pairs["footprint"]))
+        cost = _association_cost(tight, last)
+        if best is None or cost < best.cost:
+            best = IcpResult(transform, cost, tight["ok"], it)
+        step = None if it == cfg.icp_iterations else _gauss_newton_step(pairs, cfg)
+        if step is None:
+            break
+        transform = step @ transform
+        shift = pairs["moved"] @ (step[:3, :3] - np.eye(3)).T + step[:3, 3]  # (K, 3) this step's motion
+        if it >= cfg.icp_anneal and np.abs(shift).max() < 1e-5:
+            break
+    return best
+
+
+def refine_motion(
+    frame0: Frame,
+    frame1: Frame,
+    camera: CameraConfig,
+    region: np.ndarray,
+    initial: np.ndarray,
+    cfg: FlowConfig = FlowConfig(),
+) -> IcpResult | None:
+    """Depth refinement of a motion estimate ``initial`` (4, 4, camera frame) of the part ``region``.
+
+    ICP (:func:`refine_icp`) from several starts: ``initial`` (the flow estimate: "flow"), the
+    identity (``cfg.icp_multistart``: "identity"; a textureless part's flow estimate is often near it
+    anyway, a wrong one may lead ICP astray where the identity would not) and the
+    ``cfg.icp_hinge_starts`` best hinge hypotheses (:func:`hinge_hypotheses`: "hinge<j>"; a lid that
+    lay on its base and opened 20 degrees pulls an ICP started at the identity onto the base it lay
+    on). The start of the lowest cost wins, but replaces the flow start only when lower by
+    ``cfg.icp_margin``. Returns the winner with ``start`` and the region points' ``pixels``.
+
+    ``region`` (H, W) bool: frame-0 pixels of the part (its object pixels with finite depth are used,
+    a seeded subset of ``cfg.icp_points``). None when fewer than ``cfg.icp_min_points`` are valid.
+    """
+    valid0 = np.isfinite(frame0.depth) & (frame0.body >= 0)
+    pixels = np.flatnonzero(region & valid0)
+    if len(pixels) < cfg.icp_min_points:
+        return None
+    if len(pixels) > cfg.icp_points:
+        pixels = np.sort(np.random.default_rng(cfg.seed).choice(pixels, cfg.icp_points, replace=False))
+    points0 = backproject(frame0.depth, camera).reshape(-1, 3)  # (H*W, 3)
+    src = points0[pixels]  # (K, 3)
+    # Normals of the region points from all of frame 0's object pixels (a point at the part's edge
+    # is fitted to its own surface by estimate_normals' radius).
+    src_normals = estimate_normals(points0[valid0.reshape(-1)], src, camera)
+    target = _Target(frame1, camera)
+    starts = [("flow", np.asarray(initial, np.float64))]
+    if cfg.icp_multistart and not np.allclose(initial, np.eye(4), atol=1e-9):
+        starts.append(("identity", np.eye(4)))
+    if cfg.icp_angles and cfg.icp_hinge_starts > 0:
+        hyps = hinge_hypotheses(src, cfg.icp_angles)  # (M, 4, 4)
+        gate = cfg.icp_hypothesis_gate
+        scores = [
+            _association_cost(_associate(t, src, src_normals, target, gate, cfg, normals=False), gate)
+            for t in hyps
+        ]
+        starts += [(f"hinge{j}", hyps[j]) for j in np.argsort(scores)[: cfg.icp_hinge_starts]]
+    results = [
+        dataclasses.replace(refine_icp(src, src_normals, target, t, cfg), start=name, pixels=pixels)
+        for name, t in starts
+    ]
+    best = min(results[1:], key=lambda r: r.cost, default=None)
+    return best if best is not None and best.cost < results[0].cost - cfg.icp_margin else results[0]
+
+
+def hinge_hypotheses(points: np.ndarray, angles_deg: tuple[float, ...]) -> np.ndarray:
+    """(M, 4, 4) rigid motions that turn the region ``points`` (K, 3) about its likely hinge lines.
+
+    Doors, lids and flaps turn about a line along one of their long axes at one of their edges: the
+    region's two principal axes of largest spread, each through the region's extreme along the other
+    axis (4 lines), plus its third (normal) axis through the centroid (knobs, in-plane turns); each
+    by +-every angle of ``angles_deg`` (degrees). Camera frame, metres.
+    """
+    c = points.mean(axis=0)
+    _, vecs = np.linalg.eigh(np.cov((points - c).T))
+    e3, e2, e1 = vecs[:, 0], vecs[:, 1], vecs[:, 2]  # ascending variance: e3 the normal of a flat part
+    lines = []
+    for axis, across in ((e1, e2), (e2, e1)):
+        proj = (points - c) @ across
+        lines += [(axis, c + proj.min() * across), (axis, c + proj.max() * across)]
+    lines.append((e3, c))
+    out = []
+    for axis, origin in lines:
+        for a in angles_deg:
+            for sign in (1.0, -1.0):
+                rot = Rotation.from_rotvec(np.radians(sign * a) * axis).as_matrix()
+                t = np.eye(4)
+                t[:3, :3], t[:3, 3] = rot, origin - rot @ origin
+                out.append(t)
+    return np.stack(out)
+
+
+# ---------------------------------------------------------------------------------------------
 # Per-action motion
 # ---------------------------------------------------------------------------------------------
 
@@ -318,7 +636,10 @@ def observed_motion_from_flow(
     rng = np.random.default_rng(cfg.seed)
     n = len(c["src"])
     if n < cfg.min_correspondences:
-        return ObservedMotion(np.eye(4), np.zeros((h, w), bool), n, 0, False)
+        still = ObservedMotion(np.eye(4), np.zeros((h, w), bool), n, 0, False)
+        # With a mask, a region that flow could not follow (too few consistent vectors) may still be
+        # measured by depth; without one there is no region to refine.
+        return still if mask is None or not cfg.icp else _refined(frame0, frame1, camera, mask, still, cfg)
     if n > cfg.max_correspondences:
         keep = np.sort(rng.choice(n, cfg.max_correspondences, replace=False))
         c = {k: v[keep] for k, v in c.items()}
@@ -336,7 +657,40 @@ def observed_motion_from_flow(
     image = np.zeros(h * w, bool)
     fwd = c["pixel0"] >= 0
     image[c["pixel0"][fwd & inl]] = True
-    return ObservedMotion(transform, image.reshape(h, w), n, int(inl.sum()), True)
+    motion = ObservedMotion(transform, image.reshape(h, w), n, int(inl.sum()), True)
+    if not cfg.icp:
+        return motion
+    # The region ICP moves: the mask, else the pixels whose flow supports the estimate (the moving part).
+    return _refined(frame0, frame1, camera, motion.inliers if mask is None else mask, motion, cfg)
+
+
+def _refined(
+    frame0: Frame,
+    frame1: Frame,
+    camera: CameraConfig,
+    region: np.ndarray,
+    motion: ObservedMotion,
+    cfg: FlowConfig,
+) -> ObservedMotion:
+    """``motion`` refined by :func:`refine_motion` over ``region`` (H, W); unchanged where it cannot run.
+
+    The refined motion's ``inliers`` are the region pixels ICP paired at its final gate (the flow's
+    correspondence counts are kept); ``moved`` becomes True (depth measured the region).
+    """
+    result = refine_motion(frame0, frame1, camera, region, motion.transform, cfg)
+    if result is None:
+        return motion
+    image = np.zeros(region.size, bool)
+    image[result.pixels[result.support]] = True
+    return ObservedMotion(
+        result.transform,
+        image.reshape(region.shape),
+        motion.num_candidates,
+        int(result.support.sum()),
+        True,
+        result.start,
+        result.cost,
+    )
 
 
 def observed_motion(
