@@ -69,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
             )
             engine = training._engine(cfg)
             model = MotionPrior(cfg.model)
-            tx, _ = training.make_optimizer(cfg)
+            tx = training.make_optimizer(cfg)
             state = jax.device_put(training.init_state(model, tx, cfg), replicated)
             if args.online:
                 propose = training.make_proposer(model, cfg)

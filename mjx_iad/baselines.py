@@ -210,18 +210,6 @@ def classifier_part_scores(nets: Networks, scene, cloud, links: list[str]) -> di
 # ---------------------------------------------------------------------------------------------
 
 
-def _random_action(scene, rng: np.random.Generator):
-    from mjx_iad.observe.depth import backproject
-
-    frame = scene.frame
-    pix = np.argwhere(np.isfinite(frame.depth) & (frame.body >= 0))
-    if len(pix) == 0:
-        return None, None
-    r, c = pix[rng.integers(len(pix))]
-    u = rng.normal(size=3)
-    return backproject(frame.depth, scene.camera)[r, c], u / np.linalg.norm(u)
-
-
 def _where2act_action(nets: Networks, cloud, cfg: BaselineConfig, directions, rng: np.random.Generator):
     """(p, u, cloud index, per-point joints) drawn from the actionability of the current cloud."""
     import jax
@@ -293,9 +281,10 @@ def run_baseline(
         cloud = scene.cloud(n_points, seed_t) if policy == "where2act" else None
         index, joints = None, None
         if policy == "random":
-            p_c, u_c = _random_action(scene, rng)
-            if p_c is None:
+            act = evaluation._random_action(scene, None, rng)
+            if act is None:
                 break
+            p_c, u_c = act
         else:
             p_c, u_c, index, joints = _where2act_action(nets, cloud, bcfg, directions, rng)
         seg = None

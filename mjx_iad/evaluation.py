@@ -407,10 +407,15 @@ def _kinematic_action(twin, body: int, sign: float, rng: np.random.Generator, cf
     return pts_c[k], u_w @ twin.r_wc
 
 
-def _random_action(twin, body: int, rng: np.random.Generator):
+def _random_action(twin, body: int | None, rng: np.random.Generator):
+    """A random visible pixel of ``body``'s part (None: of the whole object) and u uniform on the sphere."""
     from mjx_iad.observe.depth import backproject
 
-    pix = _part_pixels(twin, twin.frame, body)
+    frame = twin.frame
+    if body is None:
+        pix = np.argwhere(np.isfinite(frame.depth) & (frame.body >= 0))
+    else:
+        pix = _part_pixels(twin, frame, body)
     if len(pix) == 0:
         return None
     r, c = pix[rng.integers(len(pix))]

@@ -200,19 +200,17 @@ def learning_rate(cfg: TrainConfig, step, horizon, xp=jnp):
     return xp.where(step < warmup, ramp, cosine)
 
 
-def make_optimizer(cfg: TrainConfig) -> tuple[optax.GradientTransformation, Callable]:
-    """AdamW without its step size, and the step size ``learning_rate(cfg, step, horizon)``.
-
-    The train step scales the direction by ``-learning_rate`` itself (AdamW's update is
-    ``-lr (adam + wd params)``), so the schedule can read the run's horizon from the train state.
+def make_optimizer(cfg: TrainConfig) -> optax.GradientTransformation:
+    """AdamW without its step size; the train step scales the direction by ``-learning_rate(cfg, step,
+    horizon)`` itself (AdamW's update is ``-lr (adam + wd params)``), so the schedule can read the
+    run's horizon from the train state.
     """
     learning_rate(cfg, 0, 1, xp=np)  # reject an unknown schedule here, not inside a trace
-    tx = optax.chain(
+    return optax.chain(
         optax.clip_by_global_norm(cfg.grad_clip),
         optax.scale_by_adam(),
         optax.add_decayed_weights(cfg.weight_decay),
     )
-    return tx, lambda step, horizon: learning_rate(cfg, step, horizon, xp=np)
 
 
 def init_state(model, tx: optax.GradientTransformation, cfg: TrainConfig) -> TrainState:
@@ -720,7 +718,7 @@ def train(cfg: TrainConfig, resume: bool = False, log=print, progress: bool = Tr
 
     task = tasks.get(cfg.task)
     model = task.network(cfg.model)
-    tx, _ = make_optimizer(cfg)
+    tx = make_optimizer(cfg)
     state = put_global(init_state(model, tx, cfg), replicated)
     n_params = sum(x.size for x in jax.tree_util.tree_leaves(state.params))
     ckpt_dir = out / "checkpoints"

@@ -60,7 +60,7 @@ def main() -> int:
         )
     )
     model = MotionPrior(cfg.model)
-    tx, _ = training.make_optimizer(cfg)
+    tx = training.make_optimizer(cfg)
     step = training.make_train_step(model, tx, cfg)
     losses = {}
     devices_total = jax.device_count()

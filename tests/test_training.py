@@ -89,7 +89,7 @@ def test_overfits_a_fixed_two_link_cabinet_batch(cabinet_batch):
         augment=training.AugmentConfig(0.0, 0.0, 0.0, 0.0),
     )
     model = MotionPrior(cfg.model)
-    tx, _ = training.make_optimizer(cfg)
+    tx = training.make_optimizer(cfg)
     state = training.init_state(model, tx, cfg)
     step = jax.jit(training.make_train_step(model, tx, cfg), donate_argnums=(0,))
     batch = jax.tree_util.tree_map(jnp.asarray, cabinet_batch)
@@ -200,7 +200,7 @@ def test_learning_rate_matches_optax_schedules_and_adamw():
     with pytest.raises(ValueError, match="schedule"):
         training.make_optimizer(dataclasses.replace(cfg, schedule="linear"))
 
-    tx, _ = training.make_optimizer(cfg)
+    tx = training.make_optimizer(cfg)
     ref_tx = optax.chain(optax.clip_by_global_norm(cfg.grad_clip), optax.adamw(ref, weight_decay=0.01))
     params = {"w": jnp.linspace(-1.0, 1.0, 6).reshape(2, 3)}
     mine, theirs = params, params
@@ -251,7 +251,7 @@ def test_bundle_round_trip_and_bad_bundle(tmp_path):
     cfg = MotionPriorConfig.small()
     model = MotionPrior(cfg)
     tc = training.TrainConfig(points=128)
-    tx, _ = training.make_optimizer(tc)
+    tx = training.make_optimizer(tc)
     state = training.init_state(model, tx, tc)
     path = model_checkpoint.export(state.params, cfg, EngineConfig(), tmp_path / "bundle", card={"steps": 0})
     prior = model_checkpoint.load(path)
