@@ -75,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
                 propose = training.make_proposer(model, cfg)
                 gen = jax.jit(
                     lambda params, key: training.generate_online(  # noqa: B023
-                        engine, key, lib, b, k, lambda kk, c, m: propose(params, kk, c, m)
+                        engine, key, lib, b, k, lambda kk, c, m: propose(params, kk, c, m)  # noqa: B023
                     ),
                     out_shardings=sharded,
                 )  # noqa: B023
