@@ -1,11 +1,13 @@
 # One device call: train the motion prior (gpu preset) inside a time budget, export the bundle.
+# RESUME=1 continues the run in runs/gpu (carried back from an earlier call) instead of starting one.
 set -x
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
 R=$OUT/r; mkdir -p $R
 T0=$(date +%s)
-timeout -s TERM $(( ${BUDGET:-530} + 30 )) python train.py --preset gpu --out runs/gpu --time-budget ${BUDGET:-530} --log-every 25 --validate-every 500 --checkpoint-every 1000 --no-progress > $R/train.log 2>&1
+RES=""; if [ -n "$RESUME" ] && [ -d runs/gpu ]; then RES="--resume"; fi
+timeout -s TERM $(( ${BUDGET:-530} + 30 )) python train.py --preset gpu $RES --out runs/gpu --time-budget ${BUDGET:-530} --log-every 25 --validate-every 500 --checkpoint-every 1000 --no-progress > $R/train.log 2>&1
 RC=$?; echo "train rc $RC after $(( $(date +%s) - T0 )) s"
-if [ $RC -ne 0 ] && [ $(( $(date +%s) - T0 )) -lt 240 ]; then
+if [ $RC -ne 0 ] && [ -z "$RES" ] && [ $(( $(date +%s) - T0 )) -lt 240 ]; then
   tail -30 $R/train.log
   LEFT=$(( 540 - ($(date +%s) - T0) ))
   rm -rf runs/gpu
@@ -17,4 +19,7 @@ cp runs/gpu/motion_prior/params.msgpack $OUT/params.msgpack
 cp runs/gpu/motion_prior/config.json runs/gpu/motion_prior/card.json runs/gpu/*.csv runs/gpu/*.png runs/gpu/summary.json $R/ 2>/dev/null
 cp runs/gpu/config.json $R/run_config.json 2>/dev/null
 cp -r runs/gpu/tb $R/ 2>/dev/null
-tar czf $OUT/results.tgz -C $OUT r; ls -la $OUT
+tar czf $OUT/results.tgz -C $OUT r
+# the whole run folder (orbax checkpoints included) so a later call can --resume it; <= 15 MiB a piece
+tar czf /tmp/run.tgz --exclude=gpu/tb -C runs gpu && split -b 15M -d /tmp/run.tgz $OUT/run.tgz.
+ls -la $OUT
