@@ -81,6 +81,14 @@ def _parser() -> argparse.ArgumentParser:
         "(a check that separates estimator error from detection error; default flow)",
     )
     ap.add_argument(
+        "--flow-region",
+        choices=("tracked", "moving"),
+        default="tracked",
+        help="pixels each action's flow motion is fitted on: tracked: the part's S_0 points moved by the "
+        "motion observed so far, projected into the frame before the action; moving: the pixels whose "
+        "flow supports the dominant motion (default tracked)",
+    )
+    ap.add_argument(
         "--frames-per-action",
         type=int,
         default=1,
@@ -146,6 +154,7 @@ def main(argv: list[str] | None = None) -> int:
             cfg = evaluation.LoopConfig(
                 method=method,
                 observed=args.observed,
+                flow_region=args.flow_region,
                 seed=args.seed,
                 video=args.video,
                 figures=not args.no_figures,
