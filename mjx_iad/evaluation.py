@@ -254,6 +254,10 @@ class _Observer:
         else:
             motion = np.eye(4)
             frames = action.frames or [action.frame_before, action.frame_after]
+            # The point the cup holds (camera frame) moves at most the pull distance: a gate on
+            # gross estimates (FlowConfig.reach_margin), from the robot's command, not the simulator.
+            held = (np.asarray(action.contact.position) - frames[0].eye) @ frames[0].r_wc
+            reach = scene.sim.cfg.distance
             for before, after in zip(frames[:-1], frames[1:], strict=True):
                 mask = None
                 if cfg.flow_region == "tracked":
@@ -261,7 +265,11 @@ class _Observer:
                     mask = region_mask(
                         self.points @ acc[:3, :3].T + acc[:3, 3], before, scene.camera, dilate=1
                     )
-                motion = flow.observed_motion(before, after, scene.camera, mask, cfg.flow).transform @ motion
+                anchor = motion[:3, :3] @ held + motion[:3, 3]
+                motion = (
+                    flow.observed_motion(before, after, scene.camera, mask, cfg.flow, anchor, reach).transform
+                    @ motion
+                )
         self.acc = motion @ self.acc
         return motion
 

@@ -282,6 +282,31 @@ def test_icp_from_the_identity_finds_the_turn(textureless_door):
         assert at_truth.start == "flow" and rot < 0.5 and err < 0.01, (rot, err)
 
 
+def test_reach_gate_replaces_a_gross_estimate(textureless_door):
+    """A start that moves the held point farther than the cup pulls it (here 0.5 m sideways; the door's
+    held point really moves < 0.2 m) cannot win: with the anchor the refinement recovers the true turn
+    and respects the reach, and the displacement is the analytic one."""
+    t = np.eye(4)
+    t[:3, 3] = [0.5, 0.0, 0.0]
+    assert flow.anchor_displacement(t, np.array([1.0, 2.0, 3.0])) == pytest.approx(0.5)
+    for s in textureless_door:
+        f0, f1 = s["frames"]
+        mask = s["true"].inliers
+        # The held point: the door pixel farthest from the hinge (the biggest displacement).
+        points0 = backproject(f0.depth, CAMERA)[mask]  # (K, 3)
+        moved = points0 @ s["true"].transform[:3, :3].T + s["true"].transform[:3, 3]
+        held = points0[np.argmax(np.linalg.norm(moved - points0, axis=1))]
+        reach = 1.1 * flow.anchor_displacement(s["true"].transform, held)
+        cfg = flow.FlowConfig(reach_margin=0.0, icp_margin=1e9)  # without the gate the flow start always wins
+        wrong = t @ s["true"].transform
+        free = flow.refine_motion(f0, f1, CAMERA, mask, wrong, cfg)
+        assert free.start == "flow"
+        gated = flow.refine_motion(f0, f1, CAMERA, mask, wrong, cfg, anchor=held, reach=reach)
+        rot, err = _errors(gated.transform, s["true"], f0)
+        assert gated.start != "flow" and rot < 2 and err < 0.01, (gated.start, rot, err)
+        assert flow.anchor_displacement(gated.transform, held) <= reach
+
+
 def test_hinge_hypotheses_turn_about_the_region_edges():
     """For a flat rectangle, the first four line groups each keep a different edge of the rectangle
     fixed and turn the rest by exactly the listed angles; the last turns about the normal through the

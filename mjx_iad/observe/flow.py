@@ -101,6 +101,12 @@ class FlowConfig:
     # slide and spin) are not updated: the start's value holds there.
     icp_rank_tol: float = 1e-3
     icp_min_points: int = 50  # fewer valid region points: no refinement
+    # The held point's reach: with an ``anchor`` (the camera-frame point the cup holds) a motion that
+    # moves it farther than the cup can pull it (the action's distance, given as ``reach``) plus this
+    # margin (metres: the weld's give) is not physical; refine_motion then keeps the best start that
+    # respects it. Measured on normal objects under the oracle: correct estimates moved it <= 0.22 m
+    # for 0.18 m pulls, the gross failures 0.25-0.33 m.
+    reach_margin: float = 0.04
 
 
 @dataclass
@@ -533,6 +539,8 @@ def refine_motion(
     region: np.ndarray,
     initial: np.ndarray,
     cfg: FlowConfig = FlowConfig(),
+    anchor: np.ndarray | None = None,
+    reach: float = np.inf,
 ) -> IcpResult | None:
     """Depth refinement of a motion estimate ``initial`` (4, 4, camera frame) of the part ``region``.
 
@@ -542,7 +550,10 @@ def refine_motion(
     ``cfg.icp_hinge_starts`` best hinge hypotheses (:func:`hinge_hypotheses`: "hinge<j>"; a lid that
     lay on its base and opened 20 degrees pulls an ICP started at the identity onto the base it lay
     on). The start of the lowest cost wins, but replaces the flow start only when lower by
-    ``cfg.icp_margin``. Returns the winner with ``start`` and the region points' ``pixels``.
+    ``cfg.icp_margin``. With ``anchor`` (3,) (the camera-frame point the cup holds) the results that
+    move it farther than ``reach + cfg.reach_margin`` metres are out of the running unless all are;
+    then the one that moves it least wins. Returns the winner with ``start`` and the region points'
+    ``pixels``.
 
     ``region`` (H, W) bool: frame-0 pixels of the part (its object pixels with finite depth are used,
     a seeded subset of ``cfg.icp_points``). None when fewer than ``cfg.icp_min_points`` are valid.
@@ -574,8 +585,21 @@ def refine_motion(
         dataclasses.replace(refine_icp(src, src_normals, target, t, cfg), start=name, pixels=pixels)
         for name, t in starts
     ]
+    if anchor is not None:
+        limit = reach + cfg.reach_margin
+        moved = [anchor_displacement(r.transform, anchor) for r in results]
+        if all(m > limit for m in moved):
+            return results[int(np.argmin(moved))]
+        if moved[0] > limit:  # the flow start broke the reach: the best start that respects it
+            return min((r for r, m in zip(results, moved, strict=True) if m <= limit), key=lambda r: r.cost)
+        results = [r for r, m in zip(results, moved, strict=True) if m <= limit]
     best = min(results[1:], key=lambda r: r.cost, default=None)
     return best if best is not None and best.cost < results[0].cost - cfg.icp_margin else results[0]
+
+
+def anchor_displacement(transform: np.ndarray, anchor: np.ndarray) -> float:
+    """Metres the rigid motion ``transform`` (4, 4) moves the point ``anchor`` (3,) (same frame)."""
+    return float(np.linalg.norm(transform[:3, :3] @ anchor + transform[:3, 3] - anchor))
 
 
 def hinge_hypotheses(points: np.ndarray, angles_deg: tuple[float, ...]) -> np.ndarray:
@@ -618,6 +642,8 @@ def observed_motion_from_flow(
     camera: CameraConfig,
     mask: np.ndarray | None = None,
     cfg: FlowConfig = FlowConfig(),
+    anchor: np.ndarray | None = None,
+    reach: float = np.inf,
 ) -> ObservedMotion:
     """:func:`observed_motion` with given forward (H, W, 2) and backward (H, W, 2) flows in pixels."""
     h, w = forward.shape[:2]
@@ -639,7 +665,9 @@ def observed_motion_from_flow(
         still = ObservedMotion(np.eye(4), np.zeros((h, w), bool), n, 0, False)
         # With a mask, a region that flow could not follow (too few consistent vectors) may still be
         # measured by depth; without one there is no region to refine.
-        return still if mask is None or not cfg.icp else _refined(frame0, frame1, camera, mask, still, cfg)
+        if mask is None or not cfg.icp:
+            return still
+        return _refined(frame0, frame1, camera, mask, still, cfg, anchor, reach)
     if n > cfg.max_correspondences:
         keep = np.sort(rng.choice(n, cfg.max_correspondences, replace=False))
         c = {k: v[keep] for k, v in c.items()}
@@ -661,7 +689,8 @@ def observed_motion_from_flow(
     if not cfg.icp:
         return motion
     # The region ICP moves: the mask, else the pixels whose flow supports the estimate (the moving part).
-    return _refined(frame0, frame1, camera, motion.inliers if mask is None else mask, motion, cfg)
+    region = motion.inliers if mask is None else mask
+    return _refined(frame0, frame1, camera, region, motion, cfg, anchor, reach)
 
 
 def _refined(
@@ -671,13 +700,15 @@ def _refined(
     region: np.ndarray,
     motion: ObservedMotion,
     cfg: FlowConfig,
+    anchor: np.ndarray | None = None,
+    reach: float = np.inf,
 ) -> ObservedMotion:
     """``motion`` refined by :func:`refine_motion` over ``region`` (H, W); unchanged where it cannot run.
 
     The refined motion's ``inliers`` are the region pixels ICP paired at its final gate (the flow's
     correspondence counts are kept); ``moved`` becomes True (depth measured the region).
     """
-    result = refine_motion(frame0, frame1, camera, region, motion.transform, cfg)
+    result = refine_motion(frame0, frame1, camera, region, motion.transform, cfg, anchor, reach)
     if result is None:
         return motion
     image = np.zeros(region.size, bool)
@@ -699,16 +730,20 @@ def observed_motion(
     camera: CameraConfig,
     mask: np.ndarray | None = None,
     cfg: FlowConfig = FlowConfig(),
+    anchor: np.ndarray | None = None,
+    reach: float = np.inf,
 ) -> ObservedMotion:
     """Rigid motion of the moving region between two frames of the same camera (paper, section 3.4).
 
     ``frame0`` before, ``frame1`` after the action (:class:`mjx_iad.observe.render.Frame`, same
     camera, ``camera`` its intrinsics). ``mask`` (H, W) bool of frame 0 restricts the fit to a region
     (e.g. the predicted part); without it, pixels moving more than ``cfg.min_flow`` are used.
+    ``anchor`` (3,): the frame-0 camera-frame point the suction cup holds, which the action can move
+    by at most ``reach`` metres (its pull distance; :func:`refine_motion` adds ``cfg.reach_margin``).
     """
     forward = optical_flow(frame0.rgb, frame1.rgb, cfg.preset, cfg.finest_scale)
     backward = optical_flow(frame1.rgb, frame0.rgb, cfg.preset, cfg.finest_scale)
-    return observed_motion_from_flow(frame0, frame1, forward, backward, camera, mask, cfg)
+    return observed_motion_from_flow(frame0, frame1, forward, backward, camera, mask, cfg, anchor, reach)
 
 
 def true_motion(
