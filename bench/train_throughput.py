@@ -73,12 +73,14 @@ def main(argv: list[str] | None = None) -> int:
             state = jax.device_put(training.init_state(model, tx, cfg), replicated)
             if args.online:
                 propose = training.make_proposer(model, cfg)
-                gen = jax.jit(
-                    lambda params, key: training.generate_online(  # noqa: B023
-                        engine, key, lib, b, k, lambda kk, c, m: propose(params, kk, c, m)  # noqa: B023
-                    ),
-                    out_shardings=sharded,
-                )  # noqa: B023
+
+                # Loop variables bound as defaults: each jit closes over this iteration's values.
+                def online(params, key, engine=engine, lib=lib, b=b, k=k, propose=propose):
+                    return training.generate_online(
+                        engine, key, lib, b, k, lambda kk, cloud, valid: propose(params, kk, cloud, valid)
+                    )
+
+                gen = jax.jit(online, out_shardings=sharded)
                 generate = lambda key: gen(state.params, key)  # noqa: E731,B023
             else:
                 gen = jax.jit(lambda key: engine.generate(key, lib, b, k), out_shardings=sharded)  # noqa: B023

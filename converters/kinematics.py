@@ -89,7 +89,7 @@ class BodyPlan:
         frames = []
         for k, j in enumerate(self.chain):
             rest = np.eye(4)  # transform from joint k's frame to the body frame, inverted below
-            for later in self.chain[k + 1:]:
+            for later in self.chain[k + 1 :]:
                 rest = rest @ later.origin.matrix()
             inv = np.linalg.inv(rest)
             frames.append((inv[:3, 3].copy(), inv[:3, :3] @ j.unit_axis))

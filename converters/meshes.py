@@ -82,16 +82,24 @@ def load_mesh_parts(path: str | Path, scale=(1.0, 1.0, 1.0), *, element: str | N
     """
     path = Path(path)
     if not path.is_file():
-        raise InputError(path, element, "mesh file not found",
-                         "check the <mesh filename=...> path (relative to the URDF's folder)")
+        raise InputError(
+            path,
+            element,
+            "mesh file not found",
+            "check the <mesh filename=...> path (relative to the URDF's folder)",
+        )
     resolver = trimesh.resolvers.FilePathResolver(path.parent, allow_anywhere=True)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             scene = trimesh.load(path, force="scene", process=False, resolver=resolver)
     except Exception as e:  # trimesh raises many types for bad files
-        raise InputError(path, element, f"cannot read mesh ({type(e).__name__}: {e})",
-                         "re-export the mesh as a valid OBJ/STL/PLY") from None
+        raise InputError(
+            path,
+            element,
+            f"cannot read mesh ({type(e).__name__}: {e})",
+            "re-export the mesh as a valid OBJ/STL/PLY",
+        ) from None
     parts = []
     for name, geom in scene.geometry.items():
         if not isinstance(geom, trimesh.Trimesh) or len(geom.faces) == 0:
@@ -108,8 +116,16 @@ def load_mesh_parts(path: str | Path, scale=(1.0, 1.0, 1.0), *, element: str | N
         rgba, png = _material_rgba_and_texture(geom.visual)
         if uv is None or len(uv) != len(vertices):
             uv, png = None, None
-        parts.append(MeshPart(vertices, faces, None if uv is None else np.asarray(uv, dtype=np.float64),
-                              rgba, png, str(name)))
+        parts.append(
+            MeshPart(
+                vertices,
+                faces,
+                None if uv is None else np.asarray(uv, dtype=np.float64),
+                rgba,
+                png,
+                str(name),
+            )
+        )
     parts = drop_duplicate_faces(parts)
     if not parts:
         raise InputError(path, element, "mesh has no triangles", "re-export the mesh with faces")
@@ -140,11 +156,15 @@ def drop_duplicate_faces(parts: list[MeshPart], decimals: int = 6) -> list[MeshP
             else:
                 seen.add(k)
         if mask.any():
-            kept[i] = p if mask.all() else MeshPart(p.vertices, p.faces[mask], p.uv, p.rgba, p.texture_png, p.name)
+            kept[i] = (
+                p if mask.all() else MeshPart(p.vertices, p.faces[mask], p.uv, p.rgba, p.texture_png, p.name)
+            )
     return [kept[i] for i in range(len(parts)) if i in kept]
 
 
-def write_obj(path: str | Path, vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray | None = None) -> None:
+def write_obj(
+    path: str | Path, vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray | None = None
+) -> None:
     """Minimal deterministic OBJ writer (positions, optional texture coordinates, triangles)."""
     lines = [f"v {x:.7g} {y:.7g} {z:.7g}" for x, y, z in vertices]
     if uv is not None:
@@ -192,7 +212,9 @@ def _shift(mp: MassProperties, point: np.ndarray) -> np.ndarray:
     return mp.inertia + mp.mass * (np.dot(d, d) * np.eye(3) - np.outer(d, d))
 
 
-def shell_mass_properties(vertices: np.ndarray, faces: np.ndarray, areal_density: float) -> MassProperties | None:
+def shell_mass_properties(
+    vertices: np.ndarray, faces: np.ndarray, areal_density: float
+) -> MassProperties | None:
     """Mass properties of a thin shell (mass spread over the triangles), exact for triangles.
 
     Uses the triangle second moment  int x x^T dA = A/12 (a a^T + b b^T + c c^T + s s^T),  s = a+b+c.
@@ -228,7 +250,9 @@ def solid_mass_properties(vertices: np.ndarray, faces: np.ndarray, density: floa
         if not volume > 1e-6 * extent**3:  # numerically flat: treat as a shell
             return None
         mp = mesh.mass_properties  # computed at unit density
-    return MassProperties(density * volume, np.asarray(mp["center_mass"]), density * np.asarray(mp["inertia"]))
+    return MassProperties(
+        density * volume, np.asarray(mp["center_mass"]), density * np.asarray(mp["inertia"])
+    )
 
 
 def mesh_mass_properties(vertices, faces, density: float, shell_thickness: float) -> MassProperties | None:

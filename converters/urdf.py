@@ -196,7 +196,9 @@ class Robot:
         return order
 
     def replace_joint(self, name: str, **changes) -> Robot:
-        return replace(self, joints=tuple(replace(j, **changes) if j.name == name else j for j in self.joints))
+        return replace(
+            self, joints=tuple(replace(j, **changes) if j.name == name else j for j in self.joints)
+        )
 
     def replace_link(self, name: str, **changes) -> Robot:
         return replace(self, links=tuple(replace(l, **changes) if l.name == name else l for l in self.links))
@@ -210,17 +212,25 @@ class Robot:
 def _floats(text: str | None, n: int, path, element: str, attr: str, default=None) -> tuple[float, ...]:
     if text is None:
         if default is None:
-            raise InputError(path, element, f"missing attribute '{attr}'", f"add {attr}=\"...\" with {n} numbers")
+            raise InputError(
+                path, element, f"missing attribute '{attr}'", f'add {attr}="..." with {n} numbers'
+            )
         return tuple(default)
     try:
         values = tuple(float(v) for v in text.split())
     except ValueError:
-        raise InputError(path, element, f"{attr}=\"{text}\" is not a list of numbers",
-                         f"write {n} numbers separated by spaces") from None
+        raise InputError(
+            path,
+            element,
+            f'{attr}="{text}" is not a list of numbers',
+            f"write {n} numbers separated by spaces",
+        ) from None
     if len(values) != n:
-        raise InputError(path, element, f"{attr}=\"{text}\" has {len(values)} numbers, expected {n}")
+        raise InputError(path, element, f'{attr}="{text}" has {len(values)} numbers, expected {n}')
     if not all(math.isfinite(v) for v in values):
-        raise InputError(path, element, f"{attr}=\"{text}\" is not finite", "replace nan/inf with a finite number")
+        raise InputError(
+            path, element, f'{attr}="{text}" is not finite', "replace nan/inf with a finite number"
+        )
     return values
 
 
@@ -230,10 +240,14 @@ def _float(text: str | None, path, element: str, attr: str, default: float | Non
     try:
         value = float(text)
     except ValueError:
-        raise InputError(path, element, f"{attr}=\"{text}\" is not a number") from None
+        raise InputError(path, element, f'{attr}="{text}" is not a number') from None
     if not math.isfinite(value):
-        raise InputError(path, element, f"{attr}=\"{text}\" is not finite",
-                         "use a finite limit, or type=\"continuous\" for an unlimited hinge")
+        raise InputError(
+            path,
+            element,
+            f'{attr}="{text}" is not finite',
+            'use a finite limit, or type="continuous" for an unlimited hinge',
+        )
     return value
 
 
@@ -248,19 +262,26 @@ def _origin(el: ET.Element | None, path, element: str) -> Origin:
 
 def _geometry(el: ET.Element | None, path, element: str) -> Geometry:
     if el is None or len(el) == 0:
-        raise InputError(path, element, "has no <geometry> child", "add <geometry><mesh filename=.../></geometry>")
+        raise InputError(
+            path, element, "has no <geometry> child", "add <geometry><mesh filename=.../></geometry>"
+        )
     g = el[0]
     where = f"{element}/geometry/{g.tag}"
     if g.tag == "mesh":
         filename = g.get("filename")
         if not filename:
             raise InputError(path, where, "mesh without filename")
-        return Geometry("mesh", filename=filename, scale=_floats(g.get("scale"), 3, path, where, "scale", (1, 1, 1)))
+        return Geometry(
+            "mesh", filename=filename, scale=_floats(g.get("scale"), 3, path, where, "scale", (1, 1, 1))
+        )
     if g.tag == "box":
         return Geometry("box", size=_floats(g.get("size"), 3, path, where, "size"))
     if g.tag == "cylinder":
-        return Geometry("cylinder", radius=_float(g.get("radius"), path, where, "radius"),
-                        length=_float(g.get("length"), path, where, "length"))
+        return Geometry(
+            "cylinder",
+            radius=_float(g.get("radius"), path, where, "radius"),
+            length=_float(g.get("length"), path, where, "length"),
+        )
     if g.tag == "sphere":
         return Geometry("sphere", radius=_float(g.get("radius"), path, where, "radius"))
     raise InputError(path, where, f"unknown geometry <{g.tag}>", "use mesh, box, cylinder or sphere")
@@ -288,19 +309,25 @@ def parse_urdf(path: str | Path) -> Robot:
         raise InputError(path, None, "file not found") from None
     except ET.ParseError as e:
         line, col = e.position
-        raise InputError(path, f"line {line}, column {col}", f"malformed XML ({e.msg if hasattr(e, 'msg') else e})",
-                         "fix the XML syntax") from None
+        raise InputError(
+            path,
+            f"line {line}, column {col}",
+            f"malformed XML ({e.msg if hasattr(e, 'msg') else e})",
+            "fix the XML syntax",
+        ) from None
     root = tree.getroot()
     if root.tag != "robot":
-        raise InputError(path, f"<{root.tag}>", "root element is not <robot>", "a URDF starts with <robot name=...>")
+        raise InputError(
+            path, f"<{root.tag}>", "root element is not <robot>", "a URDF starts with <robot name=...>"
+        )
 
-    materials = [_material(m, path, f"<material name=\"{m.get('name')}\">") for m in root.findall("material")]
+    materials = [_material(m, path, f'<material name="{m.get("name")}">') for m in root.findall("material")]
     links = []
     for lel in root.findall("link"):
         name = lel.get("name")
         if not name:
             raise InputError(path, "<link>", "link without a name")
-        where = f"<link name=\"{name}\">"
+        where = f'<link name="{name}">'
         visuals = []
         for i, v in enumerate(lel.findall("visual")):
             vw = f"{where}/visual[{i}]"
@@ -310,38 +337,60 @@ def parse_urdf(path: str | Path) -> Robot:
                 mat_name = mat.get("name") or f"{name}_visual{i}"
                 if mat.find("color") is not None or mat.find("texture") is not None:
                     materials.append(replace(_material(mat, path, vw + "/material"), name=mat_name))
-            visuals.append(Visual(_geometry(v.find("geometry"), path, vw), _origin(v.find("origin"), path, vw),
-                                  v.get("name"), mat_name))
+            visuals.append(
+                Visual(
+                    _geometry(v.find("geometry"), path, vw),
+                    _origin(v.find("origin"), path, vw),
+                    v.get("name"),
+                    mat_name,
+                )
+            )
         collisions = [
-            Collision(_geometry(c.find("geometry"), path, f"{where}/collision[{i}]"),
-                      _origin(c.find("origin"), path, f"{where}/collision[{i}]"), c.get("name"))
+            Collision(
+                _geometry(c.find("geometry"), path, f"{where}/collision[{i}]"),
+                _origin(c.find("origin"), path, f"{where}/collision[{i}]"),
+                c.get("name"),
+            )
             for i, c in enumerate(lel.findall("collision"))
         ]
         inertial = None
         iel = lel.find("inertial")
         if iel is not None:
             mel, tel = iel.find("mass"), iel.find("inertia")
-            mass = _float(mel.get("value") if mel is not None else None, path, where + "/inertial/mass", "value")
+            mass = _float(
+                mel.get("value") if mel is not None else None, path, where + "/inertial/mass", "value"
+            )
             if mass is None or mass <= 0:
-                raise InputError(path, where + "/inertial/mass", f"mass must be positive, got {mass}",
-                                 "remove <inertial> to have it computed from the meshes")
+                raise InputError(
+                    path,
+                    where + "/inertial/mass",
+                    f"mass must be positive, got {mass}",
+                    "remove <inertial> to have it computed from the meshes",
+                )
             keys = ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")
-            inertia = tuple(_float(tel.get(k) if tel is not None else None, path, where + "/inertial/inertia", k, 0.0)
-                            for k in keys)
+            inertia = tuple(
+                _float(tel.get(k) if tel is not None else None, path, where + "/inertial/inertia", k, 0.0)
+                for k in keys
+            )
             inertial = Inertial(mass, inertia, _origin(iel.find("origin"), path, where + "/inertial"))
         links.append(Link(name, tuple(visuals), tuple(collisions), inertial))
 
     joints = []
     for jel in root.findall("joint"):
         name = jel.get("name") or "?"
-        where = f"<joint name=\"{name}\">"
+        where = f'<joint name="{name}">'
         jtype = jel.get("type")
         if jtype in KNOWN_UNSUPPORTED:
-            raise InputError(path, where, f"joint type '{jtype}' is not supported",
-                             "PartNet-IAD parts are 1-DoF: use revolute, prismatic, continuous or fixed")
+            raise InputError(
+                path,
+                where,
+                f"joint type '{jtype}' is not supported",
+                "PartNet-IAD parts are 1-DoF: use revolute, prismatic, continuous or fixed",
+            )
         if jtype not in SUPPORTED_TYPES:
-            raise InputError(path, where, f"unknown joint type '{jtype}'",
-                             "use revolute, prismatic, continuous or fixed")
+            raise InputError(
+                path, where, f"unknown joint type '{jtype}'", "use revolute, prismatic, continuous or fixed"
+            )
         pel, cel = jel.find("parent"), jel.find("child")
         if pel is None or cel is None or not pel.get("link") or not cel.get("link"):
             raise InputError(path, where, "needs <parent link=.../> and <child link=.../>")
@@ -350,7 +399,9 @@ def parse_urdf(path: str | Path) -> Robot:
         if ael is not None:
             axis = _floats(ael.get("xyz"), 3, path, where + "/axis", "xyz")
         if jtype != "fixed" and float(np.linalg.norm(axis)) < 1e-9:
-            raise InputError(path, where + "/axis", f"axis {axis} has zero length", "give a non-zero direction")
+            raise InputError(
+                path, where + "/axis", f"axis {axis} has zero length", "give a non-zero direction"
+            )
         limit = None
         lel = jel.find("limit")
         if lel is not None:
@@ -361,11 +412,19 @@ def parse_urdf(path: str | Path) -> Robot:
                 velocity=_float(lel.get("velocity"), path, where + "/limit", "velocity"),
             )
             if jtype in ("revolute", "prismatic") and limit.lower > limit.upper:
-                raise InputError(path, where + "/limit", f"lower {limit.lower} > upper {limit.upper}",
-                                 "swap the two values")
+                raise InputError(
+                    path,
+                    where + "/limit",
+                    f"lower {limit.lower} > upper {limit.upper}",
+                    "swap the two values",
+                )
         elif jtype in ("revolute", "prismatic"):
-            raise InputError(path, where, f"{jtype} joint without <limit>",
-                             "add <limit lower=.. upper=../>, or use type=\"continuous\" for an unlimited hinge")
+            raise InputError(
+                path,
+                where,
+                f"{jtype} joint without <limit>",
+                'add <limit lower=.. upper=../>, or use type="continuous" for an unlimited hinge',
+            )
         dynamics = None
         del_ = jel.find("dynamics")
         if del_ is not None:
@@ -373,10 +432,22 @@ def parse_urdf(path: str | Path) -> Robot:
                 damping=_float(del_.get("damping"), path, where + "/dynamics", "damping", 0.0),
                 friction=_float(del_.get("friction"), path, where + "/dynamics", "friction", 0.0),
             )
-        joints.append(Joint(name, jtype, pel.get("link"), cel.get("link"),
-                            _origin(jel.find("origin"), path, where), axis, limit, dynamics))
+        joints.append(
+            Joint(
+                name,
+                jtype,
+                pel.get("link"),
+                cel.get("link"),
+                _origin(jel.find("origin"), path, where),
+                axis,
+                limit,
+                dynamics,
+            )
+        )
 
-    robot = Robot(root.get("name", path.stem), tuple(links), tuple(joints), tuple(materials), source=str(path))
+    robot = Robot(
+        root.get("name", path.stem), tuple(links), tuple(joints), tuple(materials), source=str(path)
+    )
     validate_tree(robot, path)
     return robot
 
@@ -389,32 +460,40 @@ def validate_tree(robot: Robot, path=None) -> None:
     seen = set()
     for n in names:
         if n in seen:
-            raise InputError(path, f"<link name=\"{n}\">", "link name is used twice", "give every link a unique name")
+            raise InputError(
+                path, f'<link name="{n}">', "link name is used twice", "give every link a unique name"
+            )
         seen.add(n)
     parents: dict[str, str] = {}
     jnames = set()
     for j in robot.joints:
-        where = f"<joint name=\"{j.name}\">"
+        where = f'<joint name="{j.name}">'
         if j.name in jnames:
             raise InputError(path, where, "joint name is used twice", "give every joint a unique name")
         jnames.add(j.name)
         for role, link in (("parent", j.parent), ("child", j.child)):
             if link not in seen:
-                raise InputError(path, where, f"{role} link '{link}' does not exist", "add the <link> or fix the name")
+                raise InputError(
+                    path, where, f"{role} link '{link}' does not exist", "add the <link> or fix the name"
+                )
         if j.child in parents:
             raise InputError(path, where, f"link '{j.child}' has two parent joints", "a URDF must be a tree")
         parents[j.child] = j.parent
     roots = [n for n in names if n not in parents]
     if len(roots) != 1:
-        raise InputError(path, "<robot>", f"expected one root link, found {len(roots)}: {roots[:5]}",
-                         "connect every link to the tree with a joint")
+        raise InputError(
+            path,
+            "<robot>",
+            f"expected one root link, found {len(roots)}: {roots[:5]}",
+            "connect every link to the tree with a joint",
+        )
     for n in names:  # cycle check: walking up must reach the root
         steps, cur = 0, n
         while cur in parents:
             cur = parents[cur]
             steps += 1
             if steps > len(names):
-                raise InputError(path, f"<link name=\"{n}\">", "joint cycle", "a URDF must be a tree")
+                raise InputError(path, f'<link name="{n}">', "joint cycle", "a URDF must be a tree")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -467,8 +546,17 @@ def to_xml(robot: Robot) -> str:
             iel = ET.SubElement(lel, "inertial")
             _origin_el(iel, link.inertial.origin)
             ET.SubElement(iel, "mass", value=_fmt([link.inertial.mass]))
-            ET.SubElement(iel, "inertia", **dict(zip(("ixx", "ixy", "ixz", "iyy", "iyz", "izz"),
-                                                     (_fmt([v]) for v in link.inertial.inertia), strict=True)))
+            ET.SubElement(
+                iel,
+                "inertia",
+                **dict(
+                    zip(
+                        ("ixx", "ixy", "ixz", "iyy", "iyz", "izz"),
+                        (_fmt([v]) for v in link.inertial.inertia),
+                        strict=True,
+                    )
+                ),
+            )
         for v in link.visuals:
             vel = ET.SubElement(lel, "visual", **({"name": v.name} if v.name else {}))
             _origin_el(vel, v.origin)
@@ -493,7 +581,9 @@ def to_xml(robot: Robot) -> str:
                     attrs[key] = _fmt([getattr(j.limit, key)])
             ET.SubElement(jel, "limit", **attrs)
         if j.dynamics is not None:
-            ET.SubElement(jel, "dynamics", damping=_fmt([j.dynamics.damping]), friction=_fmt([j.dynamics.friction]))
+            ET.SubElement(
+                jel, "dynamics", damping=_fmt([j.dynamics.damping]), friction=_fmt([j.dynamics.friction])
+            )
     ET.indent(rel, space="  ")
     return '<?xml version="1.0" ?>\n' + ET.tostring(rel, encoding="unicode") + "\n"
 

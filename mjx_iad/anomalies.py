@@ -174,7 +174,7 @@ class Part:
 
     @property
     def where(self) -> str:
-        return f"<joint name=\"{self.joint.name}\">"
+        return f'<joint name="{self.joint.name}">'
 
     @property
     def rest(self) -> float:
@@ -220,22 +220,35 @@ class Part:
                 g = el.geometry
                 what = "visual" if lk.visuals else "collision"
                 if g.kind == "mesh":
-                    parts = load_mesh_parts(resolve_mesh_path(g.filename, self.folder), g.scale,
-                                            element=f"<link name=\"{name}\">/{what}[{i}]")
+                    parts = load_mesh_parts(
+                        resolve_mesh_path(g.filename, self.folder),
+                        g.scale,
+                        element=f'<link name="{name}">/{what}[{i}]',
+                    )
                     v = np.concatenate([p.vertices for p in parts])
                 elif g.kind == "box":
-                    v = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T * np.asarray(g.size) / 2
+                    v = (
+                        np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T
+                        * np.asarray(g.size)
+                        / 2
+                    )
                 else:  # cylinder (along z) or sphere: their bounding boxes
                     r, h = g.radius, (g.length if g.kind == "cylinder" else 2 * g.radius)
-                    v = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T * np.array([r, r, h / 2])
+                    v = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T * np.array(
+                        [r, r, h / 2]
+                    )
                 m = t @ el.origin.matrix()
                 pts.append(v @ m[:3, :3].T + m[:3, 3])
             for cj in self.robot.child_joints(name):
                 if cj.type == "fixed":
                     stack.append((cj.child, t @ cj.origin.matrix()))
         if not pts:
-            raise InputError(self.urdf, f"<link name=\"{self.link}\">", "the part has no visual or collision geometry",
-                             "this anomaly type needs the part's shape; pick another type or add geometry")
+            raise InputError(
+                self.urdf,
+                f'<link name="{self.link}">',
+                "the part has no visual or collision geometry",
+                "this anomaly type needs the part's shape; pick another type or add geometry",
+            )
         return np.concatenate(pts)
 
     @cached_property
@@ -271,9 +284,12 @@ def _shift_link(robot: Robot, link: str, delta: np.ndarray) -> Robot:
 
     lk = robot.link(link)
     inertial = None if lk.inertial is None else replace(lk.inertial, origin=so(lk.inertial.origin))
-    robot = robot.replace_link(link, visuals=tuple(replace(v, origin=so(v.origin)) for v in lk.visuals),
-                               collisions=tuple(replace(c, origin=so(c.origin)) for c in lk.collisions),
-                               inertial=inertial)
+    robot = robot.replace_link(
+        link,
+        visuals=tuple(replace(v, origin=so(v.origin)) for v in lk.visuals),
+        collisions=tuple(replace(c, origin=so(c.origin)) for c in lk.collisions),
+        inertial=inertial,
+    )
     for cj in robot.child_joints(link):
         robot = robot.replace_joint(cj.name, origin=so(cj.origin))
     return robot
@@ -288,8 +304,11 @@ def _rejoint(robot: Robot, old: Joint, new: Joint, delta=None) -> Robot:
     delta = np.zeros(3) if delta is None else np.asarray(delta, float)
     p = old.origin.matrix() @ joint_motion(old, rest_value(old)) @ _trans(delta)
     t = p @ np.linalg.inv(joint_motion(new, rest_value(new)))
-    robot = robot.replace_joint(old.name, **{f: getattr(new, f) for f in ("type", "axis", "limit", "dynamics")},
-                                origin=origin_from_matrix(t, like=old.origin))
+    robot = robot.replace_joint(
+        old.name,
+        **{f: getattr(new, f) for f in ("type", "axis", "limit", "dynamics")},
+        origin=origin_from_matrix(t, like=old.origin),
+    )
     if np.any(delta != 0):
         robot = _shift_link(robot, old.child, delta)
     return robot
@@ -322,8 +341,14 @@ def _range_limited(part: Part, s: float, end: str = "open") -> tuple[Robot, dict
     at_upper = open_upper if end == "open" else not open_upper
     nlo, nhi = (lo, hi - shrink) if at_upper else (lo + shrink, hi)
     new = replace(j, limit=_limit(j.limit, nlo, nhi))
-    params = {"end": end, "opening_end": "upper" if open_upper else "lower", "old_range": [lo, hi],
-              "new_range": [nlo, nhi], "old_rest": part.rest, "new_rest": rest_value(new)}
+    params = {
+        "end": end,
+        "opening_end": "upper" if open_upper else "lower",
+        "old_range": [lo, hi],
+        "new_range": [nlo, nhi],
+        "old_rest": part.rest,
+        "new_rest": rest_value(new),
+    }
     return part.robot.replace_joint(j.name, limit=new.limit), params
 
 
@@ -335,23 +360,31 @@ def _over_travel(part: Part, s: float) -> tuple[Robot, dict]:
     if j.type == "revolute":
         grow = min(grow, TWO_PI - span)
     nlo, nhi = (lo, hi + grow) if part.opens_up else (lo - grow, hi)
-    params = {"opening_end": "upper" if part.opens_up else "lower", "old_range": [lo, hi], "new_range": [nlo, nhi],
-              "extra_travel": grow}
+    params = {
+        "opening_end": "upper" if part.opens_up else "lower",
+        "old_range": [lo, hi],
+        "new_range": [nlo, nhi],
+        "extra_travel": grow,
+    }
     return part.robot.replace_joint(j.name, limit=_limit(j.limit, nlo, nhi)), params
 
 
 def _jammed(part: Part, s: float) -> tuple[Robot, dict]:
     j = part.joint
     r = part.rest
-    params = {"old_range": None if j.range is None else list(j.range), "new_range": [r, r],
-              "note": "severity has no effect: a jammed part is fully jammed"}
-    return part.robot.replace_joint(j.name, type="revolute" if j.type == "continuous" else j.type,
-                                    limit=_limit(j.limit, r, r)), params
+    params = {
+        "old_range": None if j.range is None else list(j.range),
+        "new_range": [r, r],
+        "note": "severity has no effect: a jammed part is fully jammed",
+    }
+    return part.robot.replace_joint(
+        j.name, type="revolute" if j.type == "continuous" else j.type, limit=_limit(j.limit, r, r)
+    ), params
 
 
 def stiff_factor(s: float) -> float:
     """Damping multiplier of ``stiff``: 100 at s -> 0, 1000 at s = 0.5, 10000 at s = 1 (log-linear)."""
-    return 100.0 * 100.0 ** s
+    return 100.0 * 100.0**s
 
 
 def _stiff(part: Part, s: float) -> tuple[Robot, dict]:
@@ -359,9 +392,16 @@ def _stiff(part: Part, s: float) -> tuple[Robot, dict]:
     old = j.dynamics.damping if j.dynamics is not None and j.dynamics.damping > 0 else DEFAULT_DAMPING
     friction = j.dynamics.friction if j.dynamics is not None else 0.0
     factor = stiff_factor(s)
-    params = {"old_damping": old, "old_damping_from_urdf": j.dynamics is not None and j.dynamics.damping > 0,
-              "factor": factor, "new_damping": old * factor, "friction": friction}
-    return part.robot.replace_joint(j.name, dynamics=Dynamics(damping=old * factor, friction=friction)), params
+    params = {
+        "old_damping": old,
+        "old_damping_from_urdf": j.dynamics is not None and j.dynamics.damping > 0,
+        "factor": factor,
+        "new_damping": old * factor,
+        "friction": friction,
+    }
+    return part.robot.replace_joint(
+        j.name, dynamics=Dynamics(damping=old * factor, friction=friction)
+    ), params
 
 
 def _axis_tilt(part: Part, s: float, seed: int = 0) -> tuple[Robot, dict]:
@@ -373,9 +413,17 @@ def _axis_tilt(part: Part, s: float, seed: int = 0) -> tuple[Robot, dict]:
     angle = math.radians(30.0 * s)
     a_new = axis_angle_matrix(w, angle) @ a
     new = replace(j, axis=_axis_tuple(a_new))
-    params = {"angle_deg": 30.0 * s, "seed": seed, "phi_deg": math.degrees(phi), "tilt_axis": w, "old_axis": a,
-              "new_axis": new.axis, "tilt_axis_world": part.to_world(w), "old_axis_world": part.to_world(a),
-              "new_axis_world": part.to_world(np.asarray(new.axis))}
+    params = {
+        "angle_deg": 30.0 * s,
+        "seed": seed,
+        "phi_deg": math.degrees(phi),
+        "tilt_axis": w,
+        "old_axis": a,
+        "new_axis": new.axis,
+        "tilt_axis_world": part.to_world(w),
+        "old_axis_world": part.to_world(a),
+        "new_axis_world": part.to_world(np.asarray(new.axis)),
+    }
     return _rejoint(part.robot, j, new), params
 
 
@@ -393,9 +441,16 @@ def _pivot_offset(part: Part, s: float, seed: int = 0) -> tuple[Robot, dict]:
     extent = part.extent_along(e)
     distance = 0.5 * s * extent
     delta = distance * e
-    params = {"distance": distance, "extent": extent, "direction": how, "offset": delta,
-              "offset_world": part.to_world(delta), "old_anchor_world": part.world[:3, 3],
-              "new_anchor_world": part.to_world(delta, point=True), "axis_world": part.to_world(a)}
+    params = {
+        "distance": distance,
+        "extent": extent,
+        "direction": how,
+        "offset": delta,
+        "offset_world": part.to_world(delta),
+        "old_anchor_world": part.world[:3, 3],
+        "new_anchor_world": part.to_world(delta, point=True),
+        "axis_world": part.to_world(a),
+    }
     if how == "seeded":
         params["seed"] = seed
     return _rejoint(part.robot, j, j, delta), params
@@ -404,9 +459,14 @@ def _pivot_offset(part: Part, s: float, seed: int = 0) -> tuple[Robot, dict]:
 def _reversed(part: Part, s: float) -> tuple[Robot, dict]:
     j = part.joint
     new = replace(j, axis=tuple(-float(x) for x in j.axis))
-    params = {"old_axis": j.unit_axis, "new_axis": -j.unit_axis, "range": list(j.range),
-              "note": "severity has no effect on reversed",
-              "old_axis_world": part.to_world(j.unit_axis), "new_axis_world": part.to_world(-j.unit_axis)}
+    params = {
+        "old_axis": j.unit_axis,
+        "new_axis": -j.unit_axis,
+        "range": list(j.range),
+        "note": "severity has no effect on reversed",
+        "old_axis_world": part.to_world(j.unit_axis),
+        "new_axis_world": part.to_world(-j.unit_axis),
+    }
     return _rejoint(part.robot, j, new), params
 
 
@@ -415,8 +475,12 @@ def _type_swap(part: Part, s: float, seed: int = 0) -> tuple[Robot, dict]:
     lo, hi = j.range
     r = part.rest
     a = j.unit_axis
-    params = {"old_type": j.type, "old_range": [lo, hi], "old_axis": a,
-              "note": "severity has no effect on type_swap"}
+    params = {
+        "old_type": j.type,
+        "old_range": [lo, hi],
+        "old_axis": a,
+        "note": "severity has no effect on type_swap",
+    }
     if j.type == "revolute":
         c = part.centre
         perp = c - (c @ a) * a
@@ -428,14 +492,27 @@ def _type_swap(part: Part, s: float, seed: int = 0) -> tuple[Robot, dict]:
         else:
             d, travel, how = a, 0.5 * part.size, "along_axis"
         k = travel / (hi - lo)
-        new = replace(j, type="prismatic", axis=_axis_tuple(d), limit=_limit(j.limit, k * (lo - r), k * (hi - r)))
-        params.update({"new_type": "prismatic", "direction": how, "centre_distance": dist, "new_axis": new.axis,
-                       "new_axis_world": part.to_world(d), "new_range": list(new.range), "travel": travel})
+        new = replace(
+            j, type="prismatic", axis=_axis_tuple(d), limit=_limit(j.limit, k * (lo - r), k * (hi - r))
+        )
+        params.update(
+            {
+                "new_type": "prismatic",
+                "direction": how,
+                "centre_distance": dist,
+                "new_axis": new.axis,
+                "new_axis_world": part.to_world(d),
+                "new_range": list(new.range),
+                "travel": travel,
+            }
+        )
         return _rejoint(part.robot, j, new), params
     # prismatic -> revolute: hinge along an edge of the leading face
     s_open = a if part.opens_up else -a
     rng = np.random.default_rng(seed)
-    order = np.argsort(np.abs(np.eye(3) @ s_open), kind="stable")[:2]  # link axes most perpendicular to the slide
+    order = np.argsort(np.abs(np.eye(3) @ s_open), kind="stable")[
+        :2
+    ]  # link axes most perpendicular to the slide
     pick = int(order[int(rng.integers(2))])
     sign = 1.0 if rng.integers(2) == 0 else -1.0
     e = np.eye(3)[pick] - (np.eye(3)[pick] @ s_open) * s_open
@@ -445,9 +522,17 @@ def _type_swap(part: Part, s: float, seed: int = 0) -> tuple[Robot, dict]:
     c = part.centre
     point = (v @ s_open).max() * s_open + (v @ e).max() * e + (c @ h) * h
     new = replace(j, type="revolute", axis=_axis_tuple(h), limit=_limit(j.limit, 0.0, math.pi / 2))
-    params.update({"new_type": "revolute", "seed": seed, "hinge_point": point, "new_axis": new.axis,
-                   "hinge_point_world": part.to_world(point, point=True), "new_axis_world": part.to_world(h),
-                   "new_range": [0.0, math.pi / 2]})
+    params.update(
+        {
+            "new_type": "revolute",
+            "seed": seed,
+            "hinge_point": point,
+            "new_axis": new.axis,
+            "hinge_point_world": part.to_world(point, point=True),
+            "new_axis_world": part.to_world(h),
+            "new_range": [0.0, math.pi / 2],
+        }
+    )
     return _rejoint(part.robot, j, new, point), params
 
 
@@ -459,10 +544,20 @@ def _loose(part: Part, s: float, seed: int = 0) -> tuple[Robot, dict]:
     params = {"helper_link": helper, "extra_joint": extra}
     if j.type in ("revolute", "continuous"):
         play = 0.05 * s * part.size
-        new = Joint(extra, "prismatic", helper, link, Origin(), _axis_tuple(a), Limit(-play, play),
-                    Dynamics(damping=damping))
+        new = Joint(
+            extra,
+            "prismatic",
+            helper,
+            link,
+            Origin(),
+            _axis_tuple(a),
+            Limit(-play, play),
+            Dynamics(damping=damping),
+        )
         delta = np.zeros(3)
-        params.update({"extra_type": "prismatic", "play": play, "axis": new.axis, "axis_world": part.to_world(a)})
+        params.update(
+            {"extra_type": "prismatic", "play": play, "axis": new.axis, "axis_world": part.to_world(a)}
+        )
     else:
         rng = np.random.default_rng(seed)
         order = np.argsort(np.abs(np.eye(3) @ a), kind="stable")[:2]
@@ -470,10 +565,27 @@ def _loose(part: Part, s: float, seed: int = 0) -> tuple[Robot, dict]:
         w = _unit(np.eye(3)[pick] - (np.eye(3)[pick] @ a) * a)
         wobble = math.radians(10.0 * s)
         delta = part.centre
-        new = Joint(extra, "revolute", helper, link, Origin(tuple(float(x) for x in delta)), _axis_tuple(w),
-                    Limit(-wobble, wobble), Dynamics(damping=damping))
-        params.update({"extra_type": "revolute", "seed": seed, "wobble_deg": 10.0 * s, "axis": new.axis,
-                       "axis_world": part.to_world(w), "pivot": delta, "pivot_world": part.to_world(delta, True)})
+        new = Joint(
+            extra,
+            "revolute",
+            helper,
+            link,
+            Origin(tuple(float(x) for x in delta)),
+            _axis_tuple(w),
+            Limit(-wobble, wobble),
+            Dynamics(damping=damping),
+        )
+        params.update(
+            {
+                "extra_type": "revolute",
+                "seed": seed,
+                "wobble_deg": 10.0 * s,
+                "axis": new.axis,
+                "axis_world": part.to_world(w),
+                "pivot": delta,
+                "pivot_world": part.to_world(delta, True),
+            }
+        )
     links, joints = [], []
     for lk in robot.links:
         if lk.name == link:
@@ -507,25 +619,72 @@ class AnomalyType:
 
 ALL = ("revolute", "prismatic", "continuous")
 LIMITED = ("revolute", "prismatic")
-TYPES: dict[str, AnomalyType] = {t.name: t for t in (
-    AnomalyType("range_limited", "stops early: the range loses 0.9*severity of its span at the opening end "
-                "(end=close: at the closing end, so it rests partly open)", ALL, _range_limited, ("end",)),
-    AnomalyType("over_travel", "moves past its range: the opening limit grows by severity*span (hinges <= 2 pi)",
-                LIMITED, _over_travel),
-    AnomalyType("jammed", "does not move: range [rest, rest] (severity has no effect)", ALL, _jammed,
-                uses_severity=False),
-    AnomalyType("stiff", "much higher damping: x100..x10000 (log-interpolated by severity)", ALL, _stiff),
-    AnomalyType("axis_tilt", "joint axis tilted by severity*30 deg about a seeded perpendicular direction", ALL,
-                _axis_tilt, ("seed",)),
-    AnomalyType("pivot_offset", "hinge line moved by severity*0.5*extent towards the part's centre, rest pose "
-                "unchanged", ("revolute", "continuous"), _pivot_offset, ("seed",)),
-    AnomalyType("reversed", "opens the other way (axis negated, limits kept): into the body (severity has no "
-                "effect)", LIMITED, _reversed, uses_severity=False),
-    AnomalyType("type_swap", "revolute <-> prismatic: a door slides, a drawer swings on an edge (severity has no "
-                "effect)", LIMITED, _type_swap, ("seed",), single_joint=True, uses_severity=False),
-    AnomalyType("loose", "spurious extra DoF via <link>_helper: hinge play +-0.05*severity*size along its axis, "
-                "or slide wobble +-10*severity deg", ALL, _loose, ("seed",), single_joint=True),
-)}
+TYPES: dict[str, AnomalyType] = {
+    t.name: t
+    for t in (
+        AnomalyType(
+            "range_limited",
+            "stops early: the range loses 0.9*severity of its span at the opening end "
+            "(end=close: at the closing end, so it rests partly open)",
+            ALL,
+            _range_limited,
+            ("end",),
+        ),
+        AnomalyType(
+            "over_travel",
+            "moves past its range: the opening limit grows by severity*span (hinges <= 2 pi)",
+            LIMITED,
+            _over_travel,
+        ),
+        AnomalyType(
+            "jammed",
+            "does not move: range [rest, rest] (severity has no effect)",
+            ALL,
+            _jammed,
+            uses_severity=False,
+        ),
+        AnomalyType("stiff", "much higher damping: x100..x10000 (log-interpolated by severity)", ALL, _stiff),
+        AnomalyType(
+            "axis_tilt",
+            "joint axis tilted by severity*30 deg about a seeded perpendicular direction",
+            ALL,
+            _axis_tilt,
+            ("seed",),
+        ),
+        AnomalyType(
+            "pivot_offset",
+            "hinge line moved by severity*0.5*extent towards the part's centre, rest pose unchanged",
+            ("revolute", "continuous"),
+            _pivot_offset,
+            ("seed",),
+        ),
+        AnomalyType(
+            "reversed",
+            "opens the other way (axis negated, limits kept): into the body (severity has no effect)",
+            LIMITED,
+            _reversed,
+            uses_severity=False,
+        ),
+        AnomalyType(
+            "type_swap",
+            "revolute <-> prismatic: a door slides, a drawer swings on an edge (severity has no effect)",
+            LIMITED,
+            _type_swap,
+            ("seed",),
+            single_joint=True,
+            uses_severity=False,
+        ),
+        AnomalyType(
+            "loose",
+            "spurious extra DoF via <link>_helper: hinge play +-0.05*severity*size along its axis, "
+            "or slide wobble +-10*severity deg",
+            ALL,
+            _loose,
+            ("seed",),
+            single_joint=True,
+        ),
+    )
+}
 
 
 def movable_parts(robot: Robot) -> list[tuple[str, Joint]]:
@@ -538,7 +697,7 @@ def movable_parts(robot: Robot) -> list[tuple[str, Joint]]:
 
 
 def _check_part(robot: Robot, link: str, urdf) -> None:
-    where = f"<link name=\"{link}\">"
+    where = f'<link name="{link}">'
     parts = [p for p, _ in movable_parts(robot)]
     hint = f"movable parts: {', '.join(parts) if parts else 'none'}"
     try:
@@ -550,7 +709,9 @@ def _check_part(robot: Robot, link: str, urdf) -> None:
         raise InputError(urdf, where, "is the root link, not a movable part", hint)
     if is_helper(robot, link):
         child = robot.child_joints(link)[0].child
-        raise InputError(urdf, where, "is a helper link of a stacked joint chain", f"pass the driven link '{child}'")
+        raise InputError(
+            urdf, where, "is a helper link of a stacked joint chain", f"pass the driven link '{child}'"
+        )
     if not j.movable:
         raise InputError(urdf, where, f"is not a movable part: its joint '{j.name}' is {j.type}", hint)
 
@@ -581,8 +742,10 @@ def applicable_types(robot: Robot, link: str) -> list[str]:
 
 
 def describe_types() -> list[str]:
-    return [f"{t.name:14s} [{'/'.join(t.joint_types)}{', one joint' if t.single_joint else ''}] {t.description}"
-            for t in TYPES.values()]
+    return [
+        f"{t.name:14s} [{'/'.join(t.joint_types)}{', one joint' if t.single_joint else ''}] {t.description}"
+        for t in TYPES.values()
+    ]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -598,12 +761,15 @@ def _resolve_urdf(src: Path) -> Path:
         cands = sorted(src.glob("*.urdf"))
         if len(cands) == 1:
             return cands[0]
-        raise InputError(src, None, "folder has no mobility.urdf", "pass a PartNet-Mobility-style object folder")
+        raise InputError(
+            src, None, "folder has no mobility.urdf", "pass a PartNet-Mobility-style object folder"
+        )
     raise InputError(src, None, "no such folder", "pass a PartNet-Mobility-style object folder")
 
 
-def edit_robot(robot: Robot, type: str, part_link: str, severity: float, *, folder: Path | None = None,
-               **params) -> tuple[Robot, dict]:
+def edit_robot(
+    robot: Robot, type: str, part_link: str, severity: float, *, folder: Path | None = None, **params
+) -> tuple[Robot, dict]:
     """The in-memory edit behind :func:`inject`: (anomalous robot, record without 'source')."""
     urdf = Path(robot.source) if robot.source else None
     if type not in TYPES:
@@ -612,23 +778,37 @@ def edit_robot(robot: Robot, type: str, part_link: str, severity: float, *, fold
     try:
         s = float(severity)
     except (TypeError, ValueError):
-        raise InputError(None, "--severity", f"severity '{severity}' is not a number", "pass a number in (0, 1]") from None
+        raise InputError(
+            None, "--severity", f"severity '{severity}' is not a number", "pass a number in (0, 1]"
+        ) from None
     if not 0.0 < s <= 1.0:
-        raise InputError(None, "--severity", f"severity {severity} is outside (0, 1]", "pass a number in (0, 1]")
+        raise InputError(
+            None, "--severity", f"severity {severity} is outside (0, 1]", "pass a number in (0, 1]"
+        )
     allowed = set(atype.params) | {"seed"}
     for key, value in params.items():
         if key not in allowed:
-            raise InputError(None, f"--{key}", f"'{type}' takes no parameter '{key}'",
-                             f"its parameters: {', '.join(sorted(allowed))}")
+            raise InputError(
+                None,
+                f"--{key}",
+                f"'{type}' takes no parameter '{key}'",
+                f"its parameters: {', '.join(sorted(allowed))}",
+            )
         if key == "seed" and (isinstance(value, bool) or not isinstance(value, (int, np.integer))):
             raise InputError(None, "--seed", f"seed {value!r} is not an integer", "pass an integer seed")
     _check_part(robot, part_link, urdf)
-    part = Part(robot, part_link, folder if folder is not None else (urdf.parent if urdf else Path(".")),
-                urdf or Path("."))
+    part = Part(
+        robot,
+        part_link,
+        folder if folder is not None else (urdf.parent if urdf else Path(".")),
+        urdf or Path("."),
+    )
     why = _not_applicable(part, atype)
     if why is not None:
         ok = [n for n, t in TYPES.items() if _not_applicable(part, t) is None]
-        raise InputError(urdf, part.where, why, f"types that apply to '{part_link}': {', '.join(ok) or 'none'}")
+        raise InputError(
+            urdf, part.where, why, f"types that apply to '{part_link}': {', '.join(ok) or 'none'}"
+        )
     kwargs = {k: v for k, v in params.items() if k in atype.params}
     if "seed" in atype.params:
         kwargs["seed"] = int(params.get("seed", 0))
@@ -639,8 +819,16 @@ def edit_robot(robot: Robot, type: str, part_link: str, severity: float, *, fold
     return new_robot, record
 
 
-def inject(src_folder: str | Path, out_folder: str | Path, type: str, part_link: str, severity: float, *,
-           record_source: str | None = None, **params) -> dict:
+def inject(
+    src_folder: str | Path,
+    out_folder: str | Path,
+    type: str,
+    part_link: str,
+    severity: float,
+    *,
+    record_source: str | None = None,
+    **params,
+) -> dict:
     """Write the anomalous twin of ``src_folder`` into ``out_folder``; return the anomaly record.
 
     ``params``: ``end`` (range_limited), ``seed`` (axis_tilt, pivot_offset, type_swap, loose; accepted
@@ -651,8 +839,12 @@ def inject(src_folder: str | Path, out_folder: str | Path, type: str, part_link:
     src, out = Path(src_folder), Path(out_folder)
     urdf = _resolve_urdf(src)
     if (src / "anomaly.json").exists():
-        raise InputError(src / "anomaly.json", None, "the source is already an anomalous object",
-                         "inject into the normal object's folder")
+        raise InputError(
+            src / "anomaly.json",
+            None,
+            "the source is already an anomalous object",
+            "inject into the normal object's folder",
+        )
     if out.resolve() == src.resolve():
         raise InputError(out, None, "output folder is the source folder", "write the twin to a new folder")
     robot = parse_urdf(urdf)
@@ -690,22 +882,40 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m mjx_iad.anomalies",
         description="Write the anomalous twin of a PartNet-Mobility-style object folder: one part's joint edited "
-                    "(DIR/mobility.urdf), every other file copied, the edit recorded in DIR/anomaly.json.")
+        "(DIR/mobility.urdf), every other file copied, the edit recorded in DIR/anomaly.json.",
+    )
     parser.add_argument("src", nargs="?", help="normal object folder (holding mobility.urdf)")
     parser.add_argument("--type", help="anomaly type (see --list)")
     parser.add_argument("--part", help="the movable part's link name, e.g. link_0")
     parser.add_argument("--severity", type=float, default=None, help="in (0, 1]")
     parser.add_argument("-o", "--out", help="output folder (replaced atomically if it exists)")
-    parser.add_argument("--end", choices=("open", "close"), default=None,
-                        help="range_limited: which end of the range moves (default open)")
-    parser.add_argument("--seed", type=int, default=0, help="seed for seeded choices (tilt direction, hinge edge)")
-    parser.add_argument("--list", action="store_true", help="list the anomaly types with one-line descriptions")
+    parser.add_argument(
+        "--end",
+        choices=("open", "close"),
+        default=None,
+        help="range_limited: which end of the range moves (default open)",
+    )
+    parser.add_argument(
+        "--seed", type=int, default=0, help="seed for seeded choices (tilt direction, hinge edge)"
+    )
+    parser.add_argument(
+        "--list", action="store_true", help="list the anomaly types with one-line descriptions"
+    )
     args = parser.parse_args(argv)
     if args.list:
         print("\n".join(describe_types()))
         return 0
-    missing = [f for f, v in (("SRC", args.src), ("--type", args.type), ("--part", args.part),
-                              ("--severity", args.severity), ("-o", args.out)) if v is None]
+    missing = [
+        f
+        for f, v in (
+            ("SRC", args.src),
+            ("--type", args.type),
+            ("--part", args.part),
+            ("--severity", args.severity),
+            ("-o", args.out),
+        )
+        if v is None
+    ]
     if missing:
         print(f"anomalies: error: missing {', '.join(missing)} (or pass --list)", file=sys.stderr)
         return 2
@@ -717,7 +927,9 @@ def main(argv: list[str] | None = None) -> int:
     except InputError as e:
         print(f"anomalies: error: {e}", file=sys.stderr)
         return 2
-    print(f"wrote {args.out}: {rec['type']} on {rec['part']} (joint {rec['joint']}), severity {rec['severity']}")
+    print(
+        f"wrote {args.out}: {rec['type']} on {rec['part']} (joint {rec['joint']}), severity {rec['severity']}"
+    )
     return 0
 
 

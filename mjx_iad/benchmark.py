@@ -215,8 +215,12 @@ def expand_folders(paths: list[str]) -> list[Path]:
         elif p.is_dir() and any((c / "mobility.urdf").is_file() for c in p.iterdir()):
             out += sorted(c for c in p.iterdir() if (c / "mobility.urdf").is_file())
         else:
-            raise InputError(p, None, "not a PartNet-Mobility folder (no mobility.urdf)",
-                             "pass object folders, or a folder that holds them")
+            raise InputError(
+                p,
+                None,
+                "not a PartNet-Mobility folder (no mobility.urdf)",
+                "pass object folders, or a folder that holds them",
+            )
     seen, uniq = set(), []
     for p in sorted(out, key=lambda q: (q.name, str(q))):
         key = p.resolve()
@@ -250,8 +254,17 @@ def plan_partnet(seed: int, folders: list[Path], twins: int) -> list[Task]:
             if atype is None:
                 continue
             counts[atype] += 1
-            tasks.append(Task(f"{base}_t{k}", split, cat, "partnet", folder=str(folder), parts=rows,
-                              anomaly=_draw_anomaly(rng, atype, link)))
+            tasks.append(
+                Task(
+                    f"{base}_t{k}",
+                    split,
+                    cat,
+                    "partnet",
+                    folder=str(folder),
+                    parts=rows,
+                    anomaly=_draw_anomaly(rng, atype, link),
+                )
+            )
     return tasks
 
 
@@ -275,15 +288,29 @@ def _write_task(args: tuple[Task, str]) -> tuple[str, list[dict], dict | None, s
                 return t.id, rows, None, None
             with tempfile.TemporaryDirectory(dir=root / ".work") as d:
                 base = builder.write(Path(d) / "normal")
-                rec = A.inject(base, out, t.anomaly["type"], t.anomaly["part"], t.anomaly["severity"],
-                               record_source=f"procedural:{t.category}:{t.seed}", **t.anomaly["params"])
+                rec = A.inject(
+                    base,
+                    out,
+                    t.anomaly["type"],
+                    t.anomaly["part"],
+                    t.anomaly["severity"],
+                    record_source=f"procedural:{t.category}:{t.seed}",
+                    **t.anomaly["params"],
+                )
             return t.id, rows, rec, None
         rows = part_rows(parse_urdf(Path(t.folder) / "mobility.urdf"))
         if t.anomaly is None:
             shutil.copytree(t.folder, out)
             return t.id, rows, None, None
-        rec = A.inject(t.folder, out, t.anomaly["type"], t.anomaly["part"], t.anomaly["severity"],
-                       record_source=f"partnet:{Path(t.folder).name}", **t.anomaly["params"])
+        rec = A.inject(
+            t.folder,
+            out,
+            t.anomaly["type"],
+            t.anomaly["part"],
+            t.anomaly["severity"],
+            record_source=f"partnet:{Path(t.folder).name}",
+            **t.anomaly["params"],
+        )
         return t.id, rows, rec, None
     except Exception as e:  # reported per object by the caller
         return t.id, [], None, str(e) if isinstance(e, InputError) else f"{type(e).__name__}: {e}"
@@ -315,7 +342,9 @@ def _run_pool(fn, items: list, workers: int, root: Path | None = None) -> list:
         return list(ex.map(fn, items, chunksize=max(1, min(8, len(items) // (4 * workers)))))
 
 
-def manifest_rows(tasks: list[Task], records: dict[str, dict | None], converted: dict[str, bool] | None) -> list[dict]:
+def manifest_rows(
+    tasks: list[Task], records: dict[str, dict | None], converted: dict[str, bool] | None
+) -> list[dict]:
     rows = []
     for t in tasks:
         rec = records.get(t.id)
@@ -326,8 +355,14 @@ def manifest_rows(tasks: list[Task], records: dict[str, dict | None], converted:
             if rec is not None and rec["part"] == p["link"]:
                 p["anomaly"] = {"type": rec["type"], "severity": rec["severity"], "params": rec["params"]}
             parts.append(p)
-        row = {"id": t.id, "split": t.split, "category": t.category, "source": t.source, "path": t.path,
-               "parts": parts}
+        row = {
+            "id": t.id,
+            "split": t.split,
+            "category": t.category,
+            "source": t.source,
+            "path": t.path,
+            "parts": parts,
+        }
         if t.source == "procedural":
             row["seed"] = t.seed
         else:
@@ -338,9 +373,17 @@ def manifest_rows(tasks: list[Task], records: dict[str, dict | None], converted:
     return rows
 
 
-def build(out: str | Path, seed: int = 0, scale: str = "small", from_urdf: list[str] | None = None,
-          convert: bool = False, workers: int = 1, twins: int = 3, force: bool = False,
-          log=print) -> list[dict]:
+def build(
+    out: str | Path,
+    seed: int = 0,
+    scale: str = "small",
+    from_urdf: list[str] | None = None,
+    convert: bool = False,
+    workers: int = 1,
+    twins: int = 3,
+    force: bool = False,
+    log=print,
+) -> list[dict]:
     """Build the benchmark into ``out`` (atomically); returns the manifest rows. Raises InputError."""
     if scale not in SCALES:
         raise InputError(None, "--scale", f"unknown scale '{scale}'", f"use one of {', '.join(SCALES)}")
@@ -354,7 +397,9 @@ def build(out: str | Path, seed: int = 0, scale: str = "small", from_urdf: list[
     tasks = plan_procedural(seed, SCALES[scale])
     tasks += plan_partnet(seed, folders, twins)
     order = {s: i for i, s in enumerate(SPLITS)}
-    tasks.sort(key=lambda t: (order[t.split], t.source != "procedural", t.id if t.source != "procedural" else ""))
+    tasks.sort(
+        key=lambda t: (order[t.split], t.source != "procedural", t.id if t.source != "procedural" else "")
+    )
     log(f"planned {len(tasks)} objects in {time.perf_counter() - t0:.1f} s")
 
     with atomic_folder(out) as tmp:
@@ -380,11 +425,19 @@ def build(out: str | Path, seed: int = 0, scale: str = "small", from_urdf: list[
             failed = [(oid, err) for oid, err in res if err]
             for oid, err in failed:
                 print(f"benchmark: convert failed: {oid}: {err}", file=sys.stderr)
-            log(f"converted {len(tasks) - len(failed)}/{len(tasks)} objects in {time.perf_counter() - t2:.1f} s")
+            log(
+                f"converted {len(tasks) - len(failed)}/{len(tasks)} objects in {time.perf_counter() - t2:.1f} s"
+            )
         rows = manifest_rows(tasks, records, converted)
         (tmp / "manifest.jsonl").write_text("".join(json.dumps(r, sort_keys=True) + "\n" for r in rows))
-        build_info = {"seed": seed, "scale": scale, "convert": convert, "twins": twins,
-                      "from_urdf": [f.name for f in folders], "counts": summarize(rows)["splits"]}
+        build_info = {
+            "seed": seed,
+            "scale": scale,
+            "convert": convert,
+            "twins": twins,
+            "from_urdf": [f.name for f in folders],
+            "counts": summarize(rows)["splits"],
+        }
         (tmp / "build.json").write_text(json.dumps(build_info, indent=1, sort_keys=True) + "\n")
     if convert and any(r.get("mjcf") is None for r in rows):
         raise ConvertFailed(sum(r.get("mjcf") is None for r in rows))
@@ -407,7 +460,9 @@ class ConvertFailed(Exception):
 def read_manifest(folder: str | Path) -> list[dict]:
     path = Path(folder) / "manifest.jsonl"
     if not path.is_file():
-        raise InputError(path, None, "no manifest", "build the benchmark first (python -m mjx_iad.benchmark build)")
+        raise InputError(
+            path, None, "no manifest", "build the benchmark first (python -m mjx_iad.benchmark build)"
+        )
     rows = []
     for n, line in enumerate(path.read_text().splitlines(), 1):
         try:
@@ -419,12 +474,15 @@ def read_manifest(folder: str | Path) -> list[dict]:
 
 def summarize(rows: list[dict]) -> dict:
     splits: dict[str, dict] = {}
-    cats: dict[str, dict] = defaultdict(lambda: {"objects": 0, "anomalous_objects": 0, "parts": 0,
-                                                 "anomalous_parts": 0})
+    cats: dict[str, dict] = defaultdict(
+        lambda: {"objects": 0, "anomalous_objects": 0, "parts": 0, "anomalous_parts": 0}
+    )
     types: dict[str, Counter] = defaultdict(Counter)
     for r in rows:
-        s = splits.setdefault(r["split"], {"objects": 0, "anomalous_objects": 0, "parts": 0, "anomalous_parts": 0,
-                                           "partnet_objects": 0})
+        s = splits.setdefault(
+            r["split"],
+            {"objects": 0, "anomalous_objects": 0, "parts": 0, "anomalous_parts": 0, "partnet_objects": 0},
+        )
         an = [p for p in r["parts"] if p["anomaly"] is not None]
         for d in (s, cats[f"{r['split']}/{r['category']}"]):
             d["objects"] += 1
@@ -437,20 +495,29 @@ def summarize(rows: list[dict]) -> dict:
     for s in splits.values():
         s["anomalous_fraction"] = round(s["anomalous_parts"] / s["parts"], 4) if s["parts"] else 0.0
     ordered = {k: splits[k] for k in SPLITS if k in splits}
-    return {"splits": ordered, "categories": dict(sorted(cats.items())),
-            "anomaly_types": {k: dict(sorted(types[k].items())) for k in SPLITS if k in types}}
+    return {
+        "splits": ordered,
+        "categories": dict(sorted(cats.items())),
+        "anomaly_types": {k: dict(sorted(types[k].items())) for k in SPLITS if k in types},
+    }
 
 
 def print_stats(rows: list[dict]) -> None:
     s = summarize(rows)
-    print(f"{'split':12s} {'objects':>8s} {'anom.obj':>8s} {'parts':>6s} {'anom.parts':>10s} {'share':>6s} "
-          f"{'real':>5s}")
+    print(
+        f"{'split':12s} {'objects':>8s} {'anom.obj':>8s} {'parts':>6s} {'anom.parts':>10s} {'share':>6s} "
+        f"{'real':>5s}"
+    )
     for k, v in s["splits"].items():
-        print(f"{k:12s} {v['objects']:8d} {v['anomalous_objects']:8d} {v['parts']:6d} {v['anomalous_parts']:10d} "
-              f"{v['anomalous_fraction']:6.2f} {v['partnet_objects']:5d}")
+        print(
+            f"{k:12s} {v['objects']:8d} {v['anomalous_objects']:8d} {v['parts']:6d} {v['anomalous_parts']:10d} "
+            f"{v['anomalous_fraction']:6.2f} {v['partnet_objects']:5d}"
+        )
     print(f"\n{'split/category':34s} {'objects':>8s} {'anom.obj':>8s} {'parts':>6s} {'anom.parts':>10s}")
     for k, v in s["categories"].items():
-        print(f"{k:34s} {v['objects']:8d} {v['anomalous_objects']:8d} {v['parts']:6d} {v['anomalous_parts']:10d}")
+        print(
+            f"{k:34s} {v['objects']:8d} {v['anomalous_objects']:8d} {v['parts']:6d} {v['anomalous_parts']:10d}"
+        )
     names = list(A.TYPES)
     print(f"\n{'anomaly type':14s} " + " ".join(f"{k:>12s}" for k in s["anomaly_types"]))
     for n in names:
@@ -463,19 +530,30 @@ def print_stats(rows: list[dict]) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m mjx_iad.benchmark",
-                                     description="Build the interactive-AD benchmark (splits, anomalous twins, "
-                                                 "manifest.jsonl) or print its statistics.")
+    parser = argparse.ArgumentParser(
+        prog="python -m mjx_iad.benchmark",
+        description="Build the interactive-AD benchmark (splits, anomalous twins, "
+        "manifest.jsonl) or print its statistics.",
+    )
     sub = parser.add_subparsers(dest="cmd", required=True)
     b = sub.add_parser("build", help="write objects, anomalous twins and DIR/manifest.jsonl")
     b.add_argument("-o", "--out", required=True, help="output folder (must be new or empty, or pass --force)")
     b.add_argument("--seed", type=int, default=0, help="build seed: the same seed gives byte-identical files")
-    b.add_argument("--scale", choices=tuple(SCALES), default="small",
-                   help="small: 1 train object per training category, 2 per category per test split; "
-                        "paper: 402 train, 20 per category per test split")
-    b.add_argument("--from-urdf", nargs="+", metavar="DIR", default=None,
-                   help="real PartNet-Mobility object folders (or a folder of them): one normal object plus "
-                        "anomalous twins each, split by category")
+    b.add_argument(
+        "--scale",
+        choices=tuple(SCALES),
+        default="small",
+        help="small: 1 train object per training category, 2 per category per test split; "
+        "paper: 402 train, 20 per category per test split",
+    )
+    b.add_argument(
+        "--from-urdf",
+        nargs="+",
+        metavar="DIR",
+        default=None,
+        help="real PartNet-Mobility object folders (or a folder of them): one normal object plus "
+        "anomalous twins each, split by category",
+    )
     b.add_argument("--twins", type=int, default=3, help="anomalous twins per real object (default 3)")
     b.add_argument("--convert", action="store_true", help="also convert every object to MJCF (DIR/mjcf/...)")
     b.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="processes (default: all cores)")
@@ -490,16 +568,29 @@ def main(argv: list[str] | None = None) -> int:
             t0 = time.perf_counter()
             log = (lambda *a: None) if args.quiet else (lambda msg: print(msg, file=sys.stderr))
             try:
-                rows = build(args.out, args.seed, args.scale, args.from_urdf, args.convert, args.workers,
-                             args.twins, args.force, log=log)
+                rows = build(
+                    args.out,
+                    args.seed,
+                    args.scale,
+                    args.from_urdf,
+                    args.convert,
+                    args.workers,
+                    args.twins,
+                    args.force,
+                    log=log,
+                )
             except ConvertFailed as e:
                 print(f"benchmark: error: {e}", file=sys.stderr)
                 return 1
             s = summarize(rows)["splits"]
-            print(f"wrote {Path(args.out) / 'manifest.jsonl'}: "
-                  + ", ".join(f"{k} {v['objects']} objects ({v['anomalous_parts']}/{v['parts']} parts anomalous)"
-                              for k, v in s.items())
-                  + f" in {time.perf_counter() - t0:.1f} s")
+            print(
+                f"wrote {Path(args.out) / 'manifest.jsonl'}: "
+                + ", ".join(
+                    f"{k} {v['objects']} objects ({v['anomalous_parts']}/{v['parts']} parts anomalous)"
+                    for k, v in s.items()
+                )
+                + f" in {time.perf_counter() - t0:.1f} s"
+            )
         else:
             rows = read_manifest(args.dir)
             if args.json:

@@ -13,7 +13,9 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 ROOT = Path(__file__).resolve().parents[1]
 TWO_LINK = ROOT / "assets" / "two_link_cabinet"
 PARTNET = Path(os.environ.get("MJX_IAD_PARTNET", ROOT.parent / "shared" / "data" / "partnet_mobility"))
-PARTNET_FOLDERS = sorted(p for p in PARTNET.iterdir() if (p / "mobility.urdf").is_file()) if PARTNET.is_dir() else []
+PARTNET_FOLDERS = (
+    sorted(p for p in PARTNET.iterdir() if (p / "mobility.urdf").is_file()) if PARTNET.is_dir() else []
+)
 
 
 def partnet_or_skip() -> list[Path]:

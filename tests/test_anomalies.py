@@ -219,8 +219,13 @@ def probe(sim: CpuSim, nom: Nominal) -> Features:
     reach = (om.angle if nom.kind == "hinge" else om.translation @ nom.axis) / nom.span
     pull = run(sim, nom, lambda n: n)
     side_u = nom.side_direction()
-    return Features(reach=float(reach), pull=motion(nom, pull), push=motion(nom, run(sim, nom, lambda n: -n)),
-                    side=motion(nom, run(sim, nom, lambda n: side_u)), pull_contact=pull.contact)
+    return Features(
+        reach=float(reach),
+        pull=motion(nom, pull),
+        push=motion(nom, run(sim, nom, lambda n: -n)),
+        side=motion(nom, run(sim, nom, lambda n: side_u)),
+        pull_contact=pull.contact,
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -244,8 +249,9 @@ SIGNATURES = {
     "jammed": lambda ref, obs: ref.m_pull > 0.3 and obs.m_pull < 0.02,
     "stiff": lambda ref, obs: obs.m_pull < ref.m_pull / 3,
     "axis_tilt": lambda ref, obs: _axis_angle_deg(ref.pull.motion_axis(), obs.pull.motion_axis()) > 5.0,
-    "pivot_offset": lambda ref, obs: (_rotates(ref) and _rotates(obs)
-                                      and abs(obs.pull.pivot_u - ref.pull.pivot_u) > 0.1),
+    "pivot_offset": lambda ref, obs: (
+        _rotates(ref) and _rotates(obs) and abs(obs.pull.pivot_u - ref.pull.pivot_u) > 0.1
+    ),
     "reversed": lambda ref, obs: ref.m_push < 0.05 and obs.m_push > 0.2,
     "type_swap": lambda ref, obs: _rotates(ref) != _rotates(obs) and obs.m_pull > 0.2,
     "loose": lambda ref, obs: ref.m_side < 0.005 and obs.m_side > 0.02,
@@ -283,8 +289,9 @@ def twins(workdir):
 @pytest.fixture(scope="module")
 def features(normal, twins):
     _, noms, _ = normal
-    return {cid: probe(sim, noms[link]) for (cid, _, link, _, _), (sim, _) in
-            ((c, twins[c[0]]) for c in CASES)}
+    return {
+        cid: probe(sim, noms[link]) for (cid, _, link, _, _), (sim, _) in ((c, twins[c[0]]) for c in CASES)
+    }
 
 
 def _visual_rest(sim: CpuSim) -> tuple[np.ndarray, np.ndarray]:
@@ -318,8 +325,9 @@ def test_rest_pose_unchanged(normal, twins, cid):
     np.testing.assert_allclose(mat, mat0, atol=1e-6)
 
 
-@pytest.mark.parametrize("cid", [c[0] for c in CASES if c[0] not in ("range_limited_close-drawer",
-                                                                   "stiff_low-drawer")])
+@pytest.mark.parametrize(
+    "cid", [c[0] for c in CASES if c[0] not in ("range_limited_close-drawer", "stiff_low-drawer")]
+)
 def test_signature_fires(normal, features, cid):
     atype, link = next((c[1], c[2]) for c in CASES if c[0] == cid)
     ref = normal[2][link]
@@ -382,7 +390,9 @@ def test_jammed_does_not_move(normal, features, link):
     assert obs.m_pull < 0.01 and obs.reach < 0.01 and obs.pull.angle < 1e-3
 
 
-@pytest.mark.parametrize("cid, link", [("stiff-drawer", DRAWER), ("stiff-door", DOOR), ("stiff_low-drawer", DRAWER)])
+@pytest.mark.parametrize(
+    "cid, link", [("stiff-drawer", DRAWER), ("stiff-door", DOOR), ("stiff_low-drawer", DRAWER)]
+)
 def test_stiff_moves_far_less(normal, twins, features, cid, link):
     ref, obs = normal[2][link], features[cid]
     sev = twins[cid][1]["severity"]
@@ -530,8 +540,13 @@ def test_nonzero_rest_and_real_object(tmp_path):
         pytest.skip("real PartNet-Mobility samples not found")
     convert(src, tmp_path / "n")
     pos0, mat0 = _visual_rest(CpuSim(tmp_path / "n" / "model.xml"))
-    for t, params in (("axis_tilt", {"seed": 1}), ("reversed", {}), ("type_swap", {}), ("pivot_offset", {}),
-                      ("over_travel", {})):
+    for t, params in (
+        ("axis_tilt", {"seed": 1}),
+        ("reversed", {}),
+        ("type_swap", {}),
+        ("pivot_offset", {}),
+        ("over_travel", {}),
+    ):
         rec = A.inject(src, tmp_path / t, t, "link_0", 0.6, **params)
         convert(tmp_path / t, tmp_path / f"{t}_m")
         pos, mat = _visual_rest(CpuSim(tmp_path / f"{t}_m" / "model.xml"))
@@ -554,18 +569,27 @@ def test_applicability():
 # ---------------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("atype, link, sev, params, needles", [
-    ("banana", DOOR, 0.5, {}, ["unknown anomaly type 'banana'", "range_limited"]),
-    ("jammed", "link_9", 0.5, {}, ['link name="link_9"', "no such link", "link_0, link_1"]),
-    ("jammed", "link_2", 0.5, {}, ['link name="link_2"', "not a movable part", "fixed"]),
-    ("jammed", "base", 0.5, {}, ["root link"]),
-    ("pivot_offset", DRAWER, 0.5, {}, ['joint name="joint_0"', "does not apply to a prismatic joint", "fix:"]),
-    ("jammed", DOOR, 0.0, {}, ["severity 0.0 is outside (0, 1]"]),
-    ("jammed", DOOR, 1.5, {}, ["severity 1.5 is outside (0, 1]"]),
-    ("jammed", DOOR, float("nan"), {}, ["outside (0, 1]"]),
-    ("jammed", DOOR, 0.5, {"end": "open"}, ["'jammed' takes no parameter 'end'"]),
-    ("range_limited", DOOR, 0.5, {"end": "middle"}, ["unknown end 'middle'"]),
-])
+@pytest.mark.parametrize(
+    "atype, link, sev, params, needles",
+    [
+        ("banana", DOOR, 0.5, {}, ["unknown anomaly type 'banana'", "range_limited"]),
+        ("jammed", "link_9", 0.5, {}, ['link name="link_9"', "no such link", "link_0, link_1"]),
+        ("jammed", "link_2", 0.5, {}, ['link name="link_2"', "not a movable part", "fixed"]),
+        ("jammed", "base", 0.5, {}, ["root link"]),
+        (
+            "pivot_offset",
+            DRAWER,
+            0.5,
+            {},
+            ['joint name="joint_0"', "does not apply to a prismatic joint", "fix:"],
+        ),
+        ("jammed", DOOR, 0.0, {}, ["severity 0.0 is outside (0, 1]"]),
+        ("jammed", DOOR, 1.5, {}, ["severity 1.5 is outside (0, 1]"]),
+        ("jammed", DOOR, float("nan"), {}, ["outside (0, 1]"]),
+        ("jammed", DOOR, 0.5, {"end": "open"}, ["'jammed' takes no parameter 'end'"]),
+        ("range_limited", DOOR, 0.5, {"end": "middle"}, ["unknown end 'middle'"]),
+    ],
+)
 def test_bad_input_raises(tmp_path, atype, link, sev, params, needles):
     with pytest.raises(InputError) as e:
         A.inject(TWO_LINK, tmp_path / "out", atype, link, sev, **params)
@@ -591,8 +615,9 @@ def test_inapplicable_on_chains_and_stacking(tmp_path):
 
 
 def _cli(*args):
-    return subprocess.run([sys.executable, "-m", "mjx_iad.anomalies", *map(str, args)], capture_output=True,
-                          text=True, cwd=ROOT)
+    return subprocess.run(
+        [sys.executable, "-m", "mjx_iad.anomalies", *map(str, args)], capture_output=True, text=True, cwd=ROOT
+    )
 
 
 def test_cli(tmp_path):
@@ -600,15 +625,28 @@ def test_cli(tmp_path):
     assert r.returncode == 0 and len(r.stdout.splitlines()) == len(A.TYPES)
     for t in A.TYPES:
         assert t in r.stdout
-    r = _cli(TWO_LINK, "--type", "range_limited", "--part", DRAWER, "--severity", 0.4, "--end", "close",
-             "-o", tmp_path / "ok")
+    r = _cli(
+        TWO_LINK,
+        "--type",
+        "range_limited",
+        "--part",
+        DRAWER,
+        "--severity",
+        0.4,
+        "--end",
+        "close",
+        "-o",
+        tmp_path / "ok",
+    )
     assert r.returncode == 0, r.stderr
     rec = json.loads((tmp_path / "ok" / "anomaly.json").read_text())
     assert rec["params"]["end"] == "close" and rec["severity"] == 0.4
-    for args, needle in [(("--type", "stiff", "--part", "link_7", "--severity", 0.5), "no such link"),
-                         (("--type", "stiff", "--part", DOOR, "--severity", 1.5), "outside (0, 1]"),
-                         (("--type", "nope", "--part", DOOR, "--severity", 0.5), "unknown anomaly type"),
-                         (("--type", "pivot_offset", "--part", DRAWER, "--severity", 0.5), "prismatic")]:
+    for args, needle in [
+        (("--type", "stiff", "--part", "link_7", "--severity", 0.5), "no such link"),
+        (("--type", "stiff", "--part", DOOR, "--severity", 1.5), "outside (0, 1]"),
+        (("--type", "nope", "--part", DOOR, "--severity", 0.5), "unknown anomaly type"),
+        (("--type", "pivot_offset", "--part", DRAWER, "--severity", 0.5), "prismatic"),
+    ]:
         r = _cli(TWO_LINK, *args, "-o", tmp_path / "bad")
         assert r.returncode == 2, r
         err = r.stderr.strip().splitlines()

@@ -46,8 +46,15 @@ def converted(builds):
     if not all((f / "mobility.urdf").is_file() for f in folders):
         pytest.skip(f"real PartNet-Mobility samples not found at {PARTNET}")
     out = builds / "c"
-    B.build(out, seed=0, scale="small", from_urdf=[str(f) for f in folders], convert=True, workers=2,
-            log=lambda *_: None)
+    B.build(
+        out,
+        seed=0,
+        scale="small",
+        from_urdf=[str(f) for f in folders],
+        convert=True,
+        workers=2,
+        log=lambda *_: None,
+    )
     return out, B.read_manifest(out)
 
 
@@ -82,8 +89,9 @@ def test_manifest_rows_and_paths(builds, rows):
             assert rec["part"] == an[0]["link"] and rec["joint"] == an[0]["joint"]
             assert rec["source"] == f"procedural:{r['category']}:{r['seed']}"
         else:
-            assert [(p["link"], p["joint"], p["type"]) for p in r["parts"]] == \
-                [(link, j.name, j.type) for link, j in A.movable_parts(robot)]
+            assert [(p["link"], p["joint"], p["type"]) for p in r["parts"]] == [
+                (link, j.name, j.type) for link, j in A.movable_parts(robot)
+            ]
         for p in r["parts"]:
             assert set(p) >= {"link", "joint", "type", "anomaly"}
 
@@ -101,13 +109,17 @@ def test_split_rules(rows):
     assert seeds["train"].isdisjoint(seeds["test_seen"]) and seeds["train"].isdisjoint(seeds["test_unseen"])
     assert seeds["test_seen"].isdisjoint(seeds["test_unseen"])
     assert len(by["train"]) == len(TRAIN_CATEGORIES)
-    assert len(by["test_seen"]) == 2 * len(TRAIN_CATEGORIES) and len(by["test_unseen"]) == 2 * len(TEST_CATEGORIES)
+    assert len(by["test_seen"]) == 2 * len(TRAIN_CATEGORIES) and len(by["test_unseen"]) == 2 * len(
+        TEST_CATEGORIES
+    )
 
 
 def test_anomaly_scheme(rows):
     test = [r for r in rows if r["split"] != "train"]
     for split in ("test_seen", "test_unseen"):
-        types = {p["anomaly"]["type"] for r in test if r["split"] == split for p in r["parts"] if p["anomaly"]}
+        types = {
+            p["anomaly"]["type"] for r in test if r["split"] == split for p in r["parts"] if p["anomaly"]
+        }
         assert types == set(A.TYPES), (split, set(A.TYPES) - types)
     # every object with >= 2 parts is anomalous; half of each category's one-part objects (rounded by a coin)
     singles = defaultdict(list)
@@ -165,8 +177,11 @@ def test_from_urdf_real_folders(converted):
     for r in real:
         by_origin[r["origin"]].append(r)
     assert set(by_origin) == set(REAL)
-    expect = {"Switch_100952": ("Switch", "test_seen"), "Bucket_100441": ("Bucket", "test_unseen"),
-              "Faucet_167": ("Faucet", "test_unseen")}
+    expect = {
+        "Switch_100952": ("Switch", "test_seen"),
+        "Bucket_100441": ("Bucket", "test_unseen"),
+        "Faucet_167": ("Faucet", "test_unseen"),
+    }
     for origin, group in by_origin.items():
         cat, split = expect[origin]
         assert {(r["category"], r["split"]) for r in group} == {(cat, split)}
@@ -184,8 +199,9 @@ def test_from_urdf_real_folders(converted):
 
 
 def _cli(*args):
-    return subprocess.run([sys.executable, "-m", "mjx_iad.benchmark", *map(str, args)], capture_output=True,
-                          text=True, cwd=ROOT)
+    return subprocess.run(
+        [sys.executable, "-m", "mjx_iad.benchmark", *map(str, args)], capture_output=True, text=True, cwd=ROOT
+    )
 
 
 def test_stats_cli(builds, rows):
@@ -202,11 +218,14 @@ def test_stats_cli(builds, rows):
     assert set(s["anomaly_types"]["test_seen"]) == set(A.TYPES)
 
 
-@pytest.mark.parametrize("args, needle", [
-    (("stats", "/nonexistent/bench"), "no manifest"),
-    (("build", "-o", "{a}", "--scale", "small"), "not empty"),
-    (("build", "-o", "{tmp}/x", "--from-urdf", "/nonexistent/folder"), "no mobility.urdf"),
-])
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (("stats", "/nonexistent/bench"), "no manifest"),
+        (("build", "-o", "{a}", "--scale", "small"), "not empty"),
+        (("build", "-o", "{tmp}/x", "--from-urdf", "/nonexistent/folder"), "no mobility.urdf"),
+    ],
+)
 def test_cli_errors(builds, tmp_path, args, needle):
     args = [a.format(a=builds / "a", tmp=tmp_path) for a in args]
     r = _cli(*args)

@@ -75,7 +75,9 @@ def test_world_poses_match_yourdfpy(partnet_models, seed):
                 if row["body"] is None:
                     continue  # a merged helper link; its child's pose covers the chain
                 b = m.body(row["body"]).id
-                np.testing.assert_allclose(d.xpos[b], expected[:3, 3], atol=1e-5, err_msg=f"{name}:{row['name']}")
+                np.testing.assert_allclose(
+                    d.xpos[b], expected[:3, 3], atol=1e-5, err_msg=f"{name}:{row['name']}"
+                )
                 assert _rot_err(d.xmat[b].reshape(3, 3), expected[:3, :3]) < 1e-5, (name, row["name"])
                 checked += 1
             assert checked == m.nbody - 1

@@ -39,13 +39,17 @@ def _assert_clean_failure(code, err, out, *needles):
     for n in needles:
         assert n in err, (n, err)
     assert not out.exists()
-    assert not [p for p in out.parent.iterdir() if p.name.startswith(f".{out.name}.")], "temp folder left behind"
+    assert not [p for p in out.parent.iterdir() if p.name.startswith(f".{out.name}.")], (
+        "temp folder left behind"
+    )
 
 
 def test_missing_mesh(capsys, cabinet, tmp_path):
     (cabinet / "textured_objs" / "link_1.obj").unlink()
     code, err = _run(capsys, cabinet, tmp_path / "out")
-    _assert_clean_failure(code, err, tmp_path / "out", "link_1.obj", "not found", 'link name="link_1"', "fix:")
+    _assert_clean_failure(
+        code, err, tmp_path / "out", "link_1.obj", "not found", 'link name="link_1"', "fix:"
+    )
 
 
 def test_malformed_xml(capsys, cabinet, tmp_path):
@@ -54,21 +58,29 @@ def test_malformed_xml(capsys, cabinet, tmp_path):
     _assert_clean_failure(code, err, tmp_path / "out", "mobility.urdf", "malformed XML", "line")
 
 
-@pytest.mark.parametrize("jtype, needle", [("banana", "unknown joint type 'banana'"),
-                                           ("planar", "'planar' is not supported"),
-                                           ("floating", "'floating' is not supported")])
+@pytest.mark.parametrize(
+    "jtype, needle",
+    [
+        ("banana", "unknown joint type 'banana'"),
+        ("planar", "'planar' is not supported"),
+        ("floating", "'floating' is not supported"),
+    ],
+)
 def test_unknown_or_unsupported_joint_type(capsys, cabinet, tmp_path, jtype, needle):
     _edit(cabinet, 'type="revolute"', f'type="{jtype}"')
     code, err = _run(capsys, cabinet, tmp_path / "out")
     _assert_clean_failure(code, err, tmp_path / "out", needle, 'joint name="joint_1"')
 
 
-@pytest.mark.parametrize("old, new, needle", [
-    ('upper="1.5707963267948966"', 'upper="nan"', "upper"),
-    ('upper="0.35"', 'upper="inf"', "upper"),
-    ('<axis xyz="0 1 0" />', '<axis xyz="0 nan 0" />', "axis"),
-    ('<axis xyz="0 1 0" />', '<axis xyz="0 0 0" />', "zero length"),
-])
+@pytest.mark.parametrize(
+    "old, new, needle",
+    [
+        ('upper="1.5707963267948966"', 'upper="nan"', "upper"),
+        ('upper="0.35"', 'upper="inf"', "upper"),
+        ('<axis xyz="0 1 0" />', '<axis xyz="0 nan 0" />', "axis"),
+        ('<axis xyz="0 1 0" />', '<axis xyz="0 0 0" />', "zero length"),
+    ],
+)
 def test_non_finite_limit_or_axis(capsys, cabinet, tmp_path, old, new, needle):
     _edit(cabinet, old, new)
     code, err = _run(capsys, cabinet, tmp_path / "out")
@@ -93,8 +105,12 @@ def test_failure_keeps_existing_output(capsys, cabinet, tmp_path):
 
 def test_cli_process_prints_one_line_and_exits_2(cabinet, tmp_path):
     (cabinet / "textured_objs" / "link_2.obj").unlink()
-    proc = subprocess.run([sys.executable, "-m", "converters.urdf2mjcf", str(cabinet), "-o", str(tmp_path / "o")],
-                          capture_output=True, text=True, cwd=ROOT)
+    proc = subprocess.run(
+        [sys.executable, "-m", "converters.urdf2mjcf", str(cabinet), "-o", str(tmp_path / "o")],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    )
     assert proc.returncode == 2
     assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr
     assert proc.stderr.startswith("urdf2mjcf: error: ") and "link_2.obj" in proc.stderr

@@ -32,8 +32,11 @@ def objects(tmp_path_factory) -> dict[tuple[str, int], dict]:
         b = generate(c, s)
         src = b.write(root / f"{c}_{s}")
         convert(src, root / f"{c}_{s}_mjcf")
-        out[(c, s)] = {"builder": b, "src": src,
-                       "model": mujoco.MjModel.from_xml_path(str(root / f"{c}_{s}_mjcf" / "model.xml"))}
+        out[(c, s)] = {
+            "builder": b,
+            "src": src,
+            "model": mujoco.MjModel.from_xml_path(str(root / f"{c}_{s}_mjcf" / "model.xml")),
+        }
     return out
 
 

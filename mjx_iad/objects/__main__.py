@@ -1,8 +1,8 @@
 """Procedural PartNet-Mobility-style objects.
 
-    python -m mjx_iad.objects CATEGORY --seed S -o DIR      write one object folder
-    python -m mjx_iad.objects --list                        list categories (train / test split)
-    python -m mjx_iad.objects --contact-sheet out.png       render one object of every category
+python -m mjx_iad.objects CATEGORY --seed S -o DIR      write one object folder
+python -m mjx_iad.objects --list                        list categories (train / test split)
+python -m mjx_iad.objects --contact-sheet out.png       render one object of every category
 """
 
 from __future__ import annotations
@@ -15,15 +15,23 @@ from mjx_iad.objects.registry import GENERATORS, TEST_CATEGORIES, TRAIN_CATEGORI
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m mjx_iad.objects", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="python -m mjx_iad.objects",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     parser.add_argument("category", nargs="?", help="category to generate (see --list)")
     parser.add_argument("--seed", type=int, default=0, help="seed: the same seed gives byte-identical files")
     parser.add_argument("-o", "--out", help="output folder for CATEGORY (PartNet-Mobility layout)")
     parser.add_argument("--list", action="store_true", help="list the categories and their split")
-    parser.add_argument("--contact-sheet", metavar="PNG",
-                        help="render one object of every category (with --seed) into PNG using MuJoCo's renderer")
-    parser.add_argument("--tile", type=int, default=256, help="contact-sheet tile size in pixels (default 256)")
+    parser.add_argument(
+        "--contact-sheet",
+        metavar="PNG",
+        help="render one object of every category (with --seed) into PNG using MuJoCo's renderer",
+    )
+    parser.add_argument(
+        "--tile", type=int, default=256, help="contact-sheet tile size in pixels (default 256)"
+    )
     args = parser.parse_args(argv)
 
     if args.list:

@@ -34,18 +34,41 @@ def _shell(b: ObjectBuilder, rng, name: str = "shell"):
     """Appliance enamel or steel, never near-black (it would hide the parts on dark backgrounds)."""
     if rng.random() < 0.5:
         return palette.metal(b, rng, name, options=palette.METALS[:2])
-    return b.material(name, palette.color(rng, [(0.95, 0.95, 0.94), (0.88, 0.88, 0.86), (0.80, 0.82, 0.85),
-                                                (0.60, 0.62, 0.66), (0.85, 0.78, 0.62), (0.62, 0.72, 0.78)]),
-                      "speckle", int(rng.integers(1 << 30)))
+    return b.material(
+        name,
+        palette.color(
+            rng,
+            [
+                (0.95, 0.95, 0.94),
+                (0.88, 0.88, 0.86),
+                (0.80, 0.82, 0.85),
+                (0.60, 0.62, 0.66),
+                (0.85, 0.78, 0.62),
+                (0.62, 0.72, 0.78),
+            ],
+        ),
+        "speckle",
+        int(rng.integers(1 << 30)),
+    )
 
 
 def _handle_mat(b: ObjectBuilder, rng, name: str = "handle"):
-    return b.material(name, palette.color(rng, palette.METALS + [(0.15, 0.15, 0.16)]), "metal",
-                      int(rng.integers(1 << 30)))
+    return b.material(
+        name, palette.color(rng, palette.METALS + [(0.15, 0.15, 0.16)]), "metal", int(rng.integers(1 << 30))
+    )
 
 
-def _vertical_handle(b: ObjectBuilder, link: str, x_front: float, y: float, z0: float, z1: float, mat,
-                     radius: float = 0.015, standoff: float = 0.045) -> None:
+def _vertical_handle(
+    b: ObjectBuilder,
+    link: str,
+    x_front: float,
+    y: float,
+    z0: float,
+    z1: float,
+    mat,
+    radius: float = 0.015,
+    standoff: float = 0.045,
+) -> None:
     """A long bar handle along z on a door front at x = x_front."""
     zc, length = (z0 + z1) / 2, z1 - z0
     b.cylinder(link, (x_front - standoff, y, zc), radius, length, mat, axis="z", segments=12)
@@ -53,7 +76,9 @@ def _vertical_handle(b: ObjectBuilder, link: str, x_front: float, y: float, z0: 
         b.box(link, (x_front - standoff / 2, y, z), (standoff, radius * 1.6, radius * 1.6), mat)
 
 
-def _shelves(b: ObjectBuilder, link: str, x0: float, x1: float, y0: float, y1: float, zs, mat, t: float = 0.01):
+def _shelves(
+    b: ObjectBuilder, link: str, x0: float, x1: float, y0: float, y1: float, zs, mat, t: float = 0.01
+):
     for z in zs:
         b.box(link, ((x0 + x1) / 2, (y0 + y1) / 2, z), (x1 - x0, y1 - y0, t), mat)
 
@@ -105,8 +130,11 @@ def refrigerator(seed: int) -> ObjectBuilder:
         ys = w * rng.uniform(-0.1, 0.0)
         comps = [((y0, ys), (zb, z1), "door_l"), ((ys, y1), (zb, z1), "door_r")]
     else:
-        comps = [((y0, 0.0), (z_split, z1), "door_l"), ((0.0, y1), (z_split, z1), "door_r"),
-                 ((y0, y1), (zb, z_split), "drawer")]
+        comps = [
+            ((y0, 0.0), (z_split, z1), "door_l"),
+            ((0.0, y1), (z_split, z1), "door_r"),
+            ((y0, y1), (zb, z_split), "drawer"),
+        ]
     hinge_side = rng.choice(["left", "right"])
     n = 0
     for (ya, yb), (za, zc), kind in comps:
@@ -121,15 +149,37 @@ def refrigerator(seed: int) -> ObjectBuilder:
         cz0 = zb + t + 0.003 if za <= zb + 1e-6 else za + 0.024
         if kind == "drawer":
             depth = (x1 - t - 0.03) - (x0 + 0.01)
-            overlay_drawer(b, "body", name, (x0 - td, ya, za), (x0, yb, zc),
-                           (x0 + 0.01, cy0 + 0.02, cz0 + 0.01), (x1 - t - 0.03, cy1 - 0.02, zc - 0.04),
-                           front, inner, handle, travel=rng.uniform(0.6, 0.85) * depth, handle="bar",
-                           damping=float(rng.uniform(1.0, 3.0)))
+            overlay_drawer(
+                b,
+                "body",
+                name,
+                (x0 - td, ya, za),
+                (x0, yb, zc),
+                (x0 + 0.01, cy0 + 0.02, cz0 + 0.01),
+                (x1 - t - 0.03, cy1 - 0.02, zc - 0.04),
+                front,
+                inner,
+                handle,
+                travel=rng.uniform(0.6, 0.85) * depth,
+                handle="bar",
+                damping=float(rng.uniform(1.0, 3.0)),
+            )
             n += 1
             continue
         hinge = {"door_l": "left", "door_r": "right"}.get(kind, hinge_side)
-        door(b, "body", name, (x0 - td, ya + GAP, za + GAP), (x0, yb - GAP, zc - GAP), hinge, front, handle,
-             max_angle=rng.uniform(1.6, 2.1), handle="none", damping=float(rng.uniform(1.0, 3.0)))
+        door(
+            b,
+            "body",
+            name,
+            (x0 - td, ya + GAP, za + GAP),
+            (x0, yb - GAP, zc - GAP),
+            hinge,
+            front,
+            handle,
+            max_angle=rng.uniform(1.6, 2.1),
+            handle="none",
+            damping=float(rng.uniform(1.0, 3.0)),
+        )
         y_h = (yb - 0.06) if hinge == "left" else (ya + 0.06)
         hl = min(0.7 * (zc - za), 0.9)
         if zc - za > 1.0:
@@ -144,7 +194,9 @@ def refrigerator(seed: int) -> ObjectBuilder:
         nb = int(rng.integers(1, 4)) if zc - za > 0.6 else 1
         for k in range(nb):
             zk = za + (k + 0.6) * (zc - za) / (nb + 0.5)
-            b.box(name, (x0 + GAP + bin_d / 2, (ya + yb) / 2, zk), (bin_d - 0.01, yb - ya - 0.16, 0.01), inner)
+            b.box(
+                name, (x0 + GAP + bin_d / 2, (ya + yb) / 2, zk), (bin_d - 0.01, yb - ya - 0.16, 0.01), inner
+            )
             b.box(name, (x0 + bin_d, (ya + yb) / 2, zk + 0.04), (0.008, yb - ya - 0.16, 0.08), inner)
         # Interior shelves of this compartment.
         ns = int(rng.integers(1, 4)) if zc - za > 0.7 else 1
@@ -164,14 +216,29 @@ def microwave(seed: int) -> ObjectBuilder:
     rng = np.random.default_rng(seed)
     b = ObjectBuilder(f"{seed:05d}", "Microwave")
     shell = _shell(b, rng)
-    front = shell if rng.random() < 0.5 else b.material("front", palette.color(rng, [(0.12, 0.12, 0.13),
-                                                                                    (0.3, 0.3, 0.32)]),
-                                                        "noise", int(rng.integers(1 << 30)))
-    inner = b.material("inner", palette.color(rng, palette.CERAMICS + [(0.6, 0.6, 0.62)]), "speckle",
-                       int(rng.integers(1 << 30)))
+    front = (
+        shell
+        if rng.random() < 0.5
+        else b.material(
+            "front",
+            palette.color(rng, [(0.12, 0.12, 0.13), (0.3, 0.3, 0.32)]),
+            "noise",
+            int(rng.integers(1 << 30)),
+        )
+    )
+    inner = b.material(
+        "inner",
+        palette.color(rng, palette.CERAMICS + [(0.6, 0.6, 0.62)]),
+        "speckle",
+        int(rng.integers(1 << 30)),
+    )
     glass = palette.glass(b, rng, "glass")
-    knob_mat = b.material("knob", palette.color(rng, palette.PLASTICS[:2] + palette.METALS[:2]), "noise",
-                          int(rng.integers(1 << 30)))
+    knob_mat = b.material(
+        "knob",
+        palette.color(rng, palette.PLASTICS[:2] + palette.METALS[:2]),
+        "noise",
+        int(rng.integers(1 << 30)),
+    )
     mark = palette.accent(b, rng, "mark")
     w = rng.uniform(1.3, 1.7)
     h = w * rng.uniform(0.55, 0.65)
@@ -184,8 +251,12 @@ def microwave(seed: int) -> ObjectBuilder:
     b.link("body", "microwave_body")
     cavity(b, "body", (x0, y0, z0), (x1, yp + t, z1), t, shell, inner)
     carcass(b, "body", (x0, yp, z0), (x1, y1, z1), t, shell, open_faces=("-x",))
-    b.box("body", (x0 - td / 2, (yp + y1) / 2, 0), (td, panel_w, h), front)  # control panel, flush with the door
-    b.cylinder("body", (0.05, (y0 + yp) / 2, z0 + t + 0.012), 0.38 * min(d, yp - y0), 0.012, glass, segments=32)
+    b.box(
+        "body", (x0 - td / 2, (yp + y1) / 2, 0), (td, panel_w, h), front
+    )  # control panel, flush with the door
+    b.cylinder(
+        "body", (0.05, (y0 + yp) / 2, z0 + t + 0.012), 0.38 * min(d, yp - y0), 0.012, glass, segments=32
+    )
     for s in (-1, 1):  # feet
         for yy in (y0 + 0.08, y1 - 0.08):
             b.box("body", (s * d * 0.35, yy, z0 - 0.015), (0.06, 0.06, 0.03), front)
@@ -199,8 +270,17 @@ def microwave(seed: int) -> ObjectBuilder:
         nk = int(rng.integers(1, 3)) if style == "knobs" else 1
         for k in range(nk):
             zk = z1 - h * (0.45 + 0.3 * k) if nk == 2 else z0 + h * 0.38
-            knob_part(b, "body", f"link_{n}", (xf, yc, zk), min(0.07, panel_w * 0.3), 0.05, knob_mat, mark,
-                      damping=0.05)
+            knob_part(
+                b,
+                "body",
+                f"link_{n}",
+                (xf, yc, zk),
+                min(0.07, panel_w * 0.3),
+                0.05,
+                knob_mat,
+                mark,
+                damping=0.05,
+            )
             n += 1
     if style in ("buttons", "mixed"):
         rows, cols = (3, 2) if style == "buttons" else (2, 2)
@@ -212,15 +292,34 @@ def microwave(seed: int) -> ObjectBuilder:
                 push_button(b, "body", f"link_{n}", c, (0.015, bw, bh), knob_mat, travel=0.008, damping=0.1)
                 n += 1
     if rng.random() < 0.5:  # door release button at the bottom of the panel
-        push_button(b, "body", f"link_{n}", (xf, yc, z0 + 0.1 * h), (0.02, panel_w * 0.6, 0.07), knob_mat,
-                    travel=0.012, damping=0.1)
+        push_button(
+            b,
+            "body",
+            f"link_{n}",
+            (xf, yc, z0 + 0.1 * h),
+            (0.02, panel_w * 0.6, 0.07),
+            knob_mat,
+            travel=0.012,
+            damping=0.1,
+        )
         n += 1
         door_handle = "none"
     else:
         door_handle = "bar"
     # Door with a window, hinged on the left.
-    door(b, "body", "link_0", (xf, y0 + GAP, z0 + GAP), (x0, yp - GAP, z1 - GAP), "left", front, knob_mat,
-         max_angle=rng.uniform(1.5, 1.9), handle="none", damping=float(rng.uniform(0.3, 1.0)))
+    door(
+        b,
+        "body",
+        "link_0",
+        (xf, y0 + GAP, z0 + GAP),
+        (x0, yp - GAP, z1 - GAP),
+        "left",
+        front,
+        knob_mat,
+        max_angle=rng.uniform(1.5, 1.9),
+        handle="none",
+        damping=float(rng.uniform(0.3, 1.0)),
+    )
     m = rng.uniform(0.08, 0.14)
     b.box("link_0", (xf - 0.002, (y0 + yp) / 2 - 0.03, 0), (0.004, yp - y0 - 2 * m - 0.06, h - 2 * m), glass)
     if door_handle == "bar":
@@ -271,8 +370,13 @@ def dishwasher(seed: int) -> ObjectBuilder:
     shell = _shell(b, rng)
     front = shell if rng.random() < 0.5 else _shell(b, rng, "front")
     inner = palette.metal(b, rng, "tub", options=palette.METALS[:2])
-    rack_mat = b.material("rack", palette.color(rng, [(0.85, 0.85, 0.87), (0.30, 0.32, 0.36), (0.55, 0.60, 0.75)]),
-                          "noise", int(rng.integers(1 << 30)), tile=0.2)
+    rack_mat = b.material(
+        "rack",
+        palette.color(rng, [(0.85, 0.85, 0.87), (0.30, 0.32, 0.36), (0.55, 0.60, 0.75)]),
+        "noise",
+        int(rng.integers(1 << 30)),
+        tile=0.2,
+    )
     handle = _handle_mat(b, rng)
     strip = palette.rubber(b, rng, "strip")
     w = rng.uniform(0.8, 1.0)
@@ -291,15 +395,32 @@ def dishwasher(seed: int) -> ObjectBuilder:
     iy0, iy1 = y0 + t + 0.003, y1 - t - 0.003
     iz0, iz1 = zb + t + 0.003, z1 - t - 0.003
     # Door: bottom hinge, control strip and handle at the top, a steel inner panel.
-    door(b, "body", "link_0", (xf, y0 + GAP, zb + GAP), (x0, y1 - GAP, z1 - GAP), "bottom", front, handle,
-         max_angle=rng.uniform(1.45, 1.6), handle="none", damping=float(rng.uniform(1.0, 3.0)))
+    door(
+        b,
+        "body",
+        "link_0",
+        (xf, y0 + GAP, zb + GAP),
+        (x0, y1 - GAP, z1 - GAP),
+        "bottom",
+        front,
+        handle,
+        max_angle=rng.uniform(1.45, 1.6),
+        handle="none",
+        damping=float(rng.uniform(1.0, 3.0)),
+    )
     sh = rng.uniform(0.08, 0.12)
     b.box("link_0", (xf - 0.003, 0, z1 - GAP - sh / 2 - 0.01), (0.006, w - 0.04, sh), strip)
     for k in range(int(rng.integers(2, 6))):
-        b.box("link_0", (xf - 0.008, -w / 2 + 0.1 + k * 0.07, z1 - GAP - sh / 2 - 0.01), (0.006, 0.04, 0.025),
-              handle)
+        b.box(
+            "link_0",
+            (xf - 0.008, -w / 2 + 0.1 + k * 0.07, z1 - GAP - sh / 2 - 0.01),
+            (0.006, 0.04, 0.025),
+            handle,
+        )
     if rng.random() < 0.7:
-        bar_handle(b, "link_0", (xf, 0.12 * w, z1 - sh - 0.06), min(0.45 * w, 0.35), "y", handle, standoff=0.035)
+        bar_handle(
+            b, "link_0", (xf, 0.12 * w, z1 - sh - 0.06), min(0.45 * w, 0.35), "y", handle, standoff=0.035
+        )
     else:
         b.box("link_0", (xf - 0.015, 0, z1 - sh - 0.05), (0.03, 0.4 * w, 0.03), handle)
     b.box("link_0", (x0 + 0.006, 0, (zb + z1) / 2), (0.012, iy1 - iy0 - 0.02, iz1 - iz0 - 0.04), inner)
@@ -307,7 +428,9 @@ def dishwasher(seed: int) -> ObjectBuilder:
     rx0, rx1 = x0 + 0.04, x1 - t - 0.03
     ry0, ry1 = iy0 + 0.03, iy1 - 0.03
     inner_h = iz1 - iz0
-    levels = [("lower", iz0 + 0.06, 0.35)] + ([("upper", iz0 + 0.52 * inner_h, 0.3)] if rng.random() < 0.8 else [])
+    levels = [("lower", iz0 + 0.06, 0.35)] + (
+        [("upper", iz0 + 0.52 * inner_h, 0.3)] if rng.random() < 0.8 else []
+    )
     if rng.random() < 0.4:
         levels.append(("cutlery", iz1 - 0.09, 0.0))
     n = 1
@@ -320,10 +443,22 @@ def dishwasher(seed: int) -> ObjectBuilder:
             for y, s in ((ry0, -1), (ry1, 1)):
                 b.cylinder(name, (x, y + s * 0.012, zr), 0.02, 0.016, rack_mat, axis="y", segments=10)
         for y, s in ((ry0, -1), (ry1, 1)):
-            b.box("body", ((rx0 + rx1) / 2, y + s * 0.012, zr - 0.02 - GAP - 0.006), (rx1 - rx0, 0.03, 0.012),
-                  rack_mat)
-        b.joint("prismatic", "body", name, anchor=(rx0, 0, zr), axis=FRONT, lower=0.0,
-                upper=rng.uniform(0.6, 0.85) * (rx1 - rx0), damping=float(rng.uniform(0.5, 2.0)))
+            b.box(
+                "body",
+                ((rx0 + rx1) / 2, y + s * 0.012, zr - 0.02 - GAP - 0.006),
+                (rx1 - rx0, 0.03, 0.012),
+                rack_mat,
+            )
+        b.joint(
+            "prismatic",
+            "body",
+            name,
+            anchor=(rx0, 0, zr),
+            axis=FRONT,
+            lower=0.0,
+            upper=rng.uniform(0.6, 0.85) * (rx1 - rx0),
+            damping=float(rng.uniform(0.5, 2.0)),
+        )
         n += 1
     # Spray arm (static) on the tub floor.
     b.box("body", ((rx0 + rx1) / 2, 0, iz0 + 0.015), (0.05, 0.5 * w, 0.02), rack_mat)
@@ -358,12 +493,20 @@ def oven(seed: int) -> ObjectBuilder:
     b = ObjectBuilder(f"{seed:05d}", "Oven")
     shell = _shell(b, rng)
     front = shell if rng.random() < 0.5 else _shell(b, rng, "front")
-    enamel = b.material("enamel", palette.color(rng, [(0.12, 0.12, 0.14), (0.2, 0.2, 0.25), (0.3, 0.22, 0.2)]),
-                        "speckle", int(rng.integers(1 << 30)))
+    enamel = b.material(
+        "enamel",
+        palette.color(rng, [(0.12, 0.12, 0.14), (0.2, 0.2, 0.25), (0.3, 0.22, 0.2)]),
+        "speckle",
+        int(rng.integers(1 << 30)),
+    )
     glass = palette.glass(b, rng, "glass")
     steel = palette.metal(b, rng, "steel", options=palette.METALS[:2])
-    knob_mat = b.material("knob", palette.color(rng, palette.PLASTICS[:2] + palette.METALS[:2]), "noise",
-                          int(rng.integers(1 << 30)))
+    knob_mat = b.material(
+        "knob",
+        palette.color(rng, palette.PLASTICS[:2] + palette.METALS[:2]),
+        "noise",
+        int(rng.integers(1 << 30)),
+    )
     mark = palette.accent(b, rng, "mark")
     handle = _handle_mat(b, rng)
     style = rng.choice(["range", "wall"])
@@ -390,15 +533,38 @@ def oven(seed: int) -> ObjectBuilder:
             c = np.array([(xf + x1) / 2 + bx * d, by * w * 1.1, z_top])
             rr = (0.09 if i % 2 else 0.12) * min(w, d) / 0.8
             if gas:
-                b.lathe("body", c, [(rr * 0.5, 0), (rr * 0.7, 0), (rr * 0.65, 0.03), (rr * 0.5, 0.03),
-                                    (rr * 0.5, 0)], steel, 20)
+                b.lathe(
+                    "body",
+                    c,
+                    [(rr * 0.5, 0), (rr * 0.7, 0), (rr * 0.65, 0.03), (rr * 0.5, 0.03), (rr * 0.5, 0)],
+                    steel,
+                    20,
+                )
                 for a in (0.0, math.pi / 2):  # grate bars
-                    b.box("body", c + np.array([0, 0, 0.04]), (2.4 * rr, 0.015, 0.015), steel,
-                          rot=np.array([[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1]]))
+                    b.box(
+                        "body",
+                        c + np.array([0, 0, 0.04]),
+                        (2.4 * rr, 0.015, 0.015),
+                        steel,
+                        rot=np.array(
+                            [[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1]]
+                        ),
+                    )
             else:
                 for k, f in enumerate((1.0, 0.7, 0.4)):
-                    b.lathe("body", c, [(rr * f - 0.02, 0), (rr * f, 0), (rr * f, 0.012), (rr * f - 0.02, 0.012),
-                                        (rr * f - 0.02, 0)], knob_mat if k == 0 else steel, 24)
+                    b.lathe(
+                        "body",
+                        c,
+                        [
+                            (rr * f - 0.02, 0),
+                            (rr * f, 0),
+                            (rr * f, 0.012),
+                            (rr * f - 0.02, 0.012),
+                            (rr * f - 0.02, 0),
+                        ],
+                        knob_mat if k == 0 else steel,
+                        24,
+                    )
         if guard:
             gh = rng.uniform(0.12, 0.2)
             b.box("body", (x1 - 0.04, 0, z_top + gh / 2), (0.08, w, gh), front)
@@ -426,8 +592,18 @@ def oven(seed: int) -> ObjectBuilder:
     for y in ys:
         if style == "wall" and abs(y) < 0.16 * w:
             continue
-        knob_part(b, "body", f"link_{n}", (knob_x, float(y), knob_z), kr, 0.045, knob_mat, mark, outward=knob_out,
-                  damping=0.05)
+        knob_part(
+            b,
+            "body",
+            f"link_{n}",
+            (knob_x, float(y), knob_z),
+            kr,
+            0.045,
+            knob_mat,
+            mark,
+            outward=knob_out,
+            damping=0.05,
+        )
         n += 1
     # Cavities: lined, rails, trays, a bottom-hinged door with a window.
     iy0, iy1 = y0 + t + 0.003, y1 - t - 0.003
@@ -443,23 +619,59 @@ def oven(seed: int) -> ObjectBuilder:
                 b.box("body", ((x0 + x1) / 2, y, zt - 0.018), (x1 - x0 - t - 0.04, 0.02, 0.012), steel)
             name = f"link_{n}"
             b.link(name, "tray")
-            _tray(b, name, (x0 + 0.03, iy0 + 0.012, zt - 0.012 + GAP / 2 + 0.0035),
-                  (x1 - t - 0.04, iy1 - 0.012, zt), steel, wire=rng.random() < 0.5)
-            b.joint("prismatic", "body", name, anchor=(x0, 0, zt), axis=FRONT, lower=0.0,
-                    upper=rng.uniform(0.6, 0.9) * (x1 - x0 - t - 0.07), damping=float(rng.uniform(0.5, 1.5)))
+            _tray(
+                b,
+                name,
+                (x0 + 0.03, iy0 + 0.012, zt - 0.012 + GAP / 2 + 0.0035),
+                (x1 - t - 0.04, iy1 - 0.012, zt),
+                steel,
+                wire=rng.random() < 0.5,
+            )
+            b.joint(
+                "prismatic",
+                "body",
+                name,
+                anchor=(x0, 0, zt),
+                axis=FRONT,
+                lower=0.0,
+                upper=rng.uniform(0.6, 0.9) * (x1 - x0 - t - 0.07),
+                damping=float(rng.uniform(0.5, 1.5)),
+            )
             n += 1
         name = f"link_{n}"
-        door(b, "body", name, (xf, y0 + GAP, ca + GAP), (x0, y1 - GAP, cb + 0.02 - GAP), "bottom", front, handle,
-             max_angle=rng.uniform(1.4, 1.6), handle="none", damping=float(rng.uniform(1.0, 3.0)))
+        door(
+            b,
+            "body",
+            name,
+            (xf, y0 + GAP, ca + GAP),
+            (x0, y1 - GAP, cb + 0.02 - GAP),
+            "bottom",
+            front,
+            handle,
+            max_angle=rng.uniform(1.4, 1.6),
+            handle="none",
+            damping=float(rng.uniform(1.0, 3.0)),
+        )
         m = rng.uniform(0.1, 0.16)
         b.box(name, (xf - 0.002, 0, (ca + cb) / 2 - 0.02), (0.004, w - 2 * m, (cb - ca) - 2 * m), glass)
         bar_handle(b, name, (xf, 0, cb - 0.05), min(0.7 * w, 0.8), "y", handle, standoff=0.045, radius=0.015)
         n += 1
     if drawer_h > 0:
-        overlay_drawer(b, "body", f"link_{n}", (xf, y0, z0), (x0, y1, z0 + drawer_h),
-                       (x0 + 0.01, iy0 + 0.02, z0 + t + 0.005), (x1 - t - 0.03, iy1 - 0.02, z0 + drawer_h - 0.02),
-                       front, enamel, handle, travel=rng.uniform(0.6, 0.8) * (d - t - 0.05), handle="bar",
-                       damping=float(rng.uniform(1.0, 2.0)))
+        overlay_drawer(
+            b,
+            "body",
+            f"link_{n}",
+            (xf, y0, z0),
+            (x0, y1, z0 + drawer_h),
+            (x0 + 0.01, iy0 + 0.02, z0 + t + 0.005),
+            (x1 - t - 0.03, iy1 - 0.02, z0 + drawer_h - 0.02),
+            front,
+            enamel,
+            handle,
+            travel=rng.uniform(0.6, 0.8) * (d - t - 0.05),
+            handle="bar",
+            damping=float(rng.uniform(1.0, 2.0)),
+        )
         b.box("body", (x0 + 0.01, 0, z0 + drawer_h + 0.01), (0.02, w - 2 * t, 0.02), shell)
     return b
 
@@ -474,12 +686,20 @@ def washing_machine(seed: int) -> ObjectBuilder:
     rng = np.random.default_rng(seed)
     b = ObjectBuilder(f"{seed:05d}", "WashingMachine")
     shell = _shell(b, rng)
-    trim = b.material("trim", palette.color(rng, [(0.85, 0.85, 0.87), (0.25, 0.25, 0.27), (0.6, 0.62, 0.66)]),
-                      "noise", int(rng.integers(1 << 30)))
+    trim = b.material(
+        "trim",
+        palette.color(rng, [(0.85, 0.85, 0.87), (0.25, 0.25, 0.27), (0.6, 0.62, 0.66)]),
+        "noise",
+        int(rng.integers(1 << 30)),
+    )
     drum = palette.metal(b, rng, "drum", options=palette.METALS[:2])
     glass = palette.glass(b, rng, "glass")
-    knob_mat = b.material("knob", palette.color(rng, palette.PLASTICS[:2] + palette.METALS[:2]), "noise",
-                          int(rng.integers(1 << 30)))
+    knob_mat = b.material(
+        "knob",
+        palette.color(rng, palette.PLASTICS[:2] + palette.METALS[:2]),
+        "noise",
+        int(rng.integers(1 << 30)),
+    )
     mark = palette.accent(b, rng, "mark")
     w = rng.uniform(0.9, 1.05)
     d = rng.uniform(0.85, 1.0)
@@ -499,45 +719,117 @@ def washing_machine(seed: int) -> ObjectBuilder:
         # Front panel with a square opening (the round bellows ring hides its corners) and a drawer slot.
         dw, dh = w * rng.uniform(0.3, 0.4), panel_h * 0.6
         dy0, dz0 = y0 + 0.04, zp + (panel_h - dh) / 2
-        pieces = [((y0, z0), (y1, zc - ho)), ((y0, zc + ho), (y1, zp)), ((y0, zc - ho), (-ho, zc + ho)),
-                  ((ho, zc - ho), (y1, zc + ho)), ((y0, zp), (dy0, z1)), ((dy0 + dw, zp), (y1, z1)),
-                  ((dy0, zp), (dy0 + dw, dz0)), ((dy0, dz0 + dh), (dy0 + dw, z1))]
+        pieces = [
+            ((y0, z0), (y1, zc - ho)),
+            ((y0, zc + ho), (y1, zp)),
+            ((y0, zc - ho), (-ho, zc + ho)),
+            ((ho, zc - ho), (y1, zc + ho)),
+            ((y0, zp), (dy0, z1)),
+            ((dy0 + dw, zp), (y1, z1)),
+            ((dy0, zp), (dy0 + dw, dz0)),
+            ((dy0, dz0 + dh), (dy0 + dw, z1)),
+        ]
         for (ya, za), (yb, zb) in pieces:
             b.box("body", (x0 + t / 2, (ya + yb) / 2, (za + zb) / 2), (t, yb - ya, zb - za), shell)
         b.box("body", (x0 - 0.003, 0, zp), (0.006, w, 0.01), trim)  # panel seam
         # Drum behind the opening, bellows ring on the front.
         rd = ho * 1.05
-        b.lathe("body", (x0 + t, 0, zc), [(rd, 0), (rd + 0.01, 0), (rd + 0.01, 0.6 * d), (0, 0.6 * d),
-                                          (0, 0.6 * d - 0.01), (rd, 0.6 * d - 0.01), (rd, 0)], drum, 32,
-                rot=rot_y(math.pi / 2))
+        b.lathe(
+            "body",
+            (x0 + t, 0, zc),
+            [
+                (rd, 0),
+                (rd + 0.01, 0),
+                (rd + 0.01, 0.6 * d),
+                (0, 0.6 * d),
+                (0, 0.6 * d - 0.01),
+                (rd, 0.6 * d - 0.01),
+                (rd, 0),
+            ],
+            drum,
+            32,
+            rot=rot_y(math.pi / 2),
+        )
         ring_out = ho * math.sqrt(2) + 0.03
-        b.lathe("body", (x0, 0, zc), [(ho * 0.92, 0), (ring_out, 0), (ring_out - 0.01, 0.015), (ho * 0.92, 0.015),
-                                      (ho * 0.92, 0)], trim, 32, rot=rot_y(-math.pi / 2))
+        b.lathe(
+            "body",
+            (x0, 0, zc),
+            [(ho * 0.92, 0), (ring_out, 0), (ring_out - 0.01, 0.015), (ho * 0.92, 0.015), (ho * 0.92, 0)],
+            trim,
+            32,
+            rot=rot_y(-math.pi / 2),
+        )
         # Door: a thick ring with a glass bowl, hinged on its left edge.
         b.link("link_0", "rotation_door")
         xd = x0 - 0.015 - GAP  # back face of the door
         dt = rng.uniform(0.06, 0.09)
-        b.lathe("link_0", (xd, 0, zc), [(r_door * 0.7, 0), (r_door, 0), (r_door, dt * 0.6), (r_door * 0.9, dt),
-                                        (r_door * 0.72, dt), (r_door * 0.7, 0)], trim, 36, rot=rot_y(-math.pi / 2))
+        b.lathe(
+            "link_0",
+            (xd, 0, zc),
+            [
+                (r_door * 0.7, 0),
+                (r_door, 0),
+                (r_door, dt * 0.6),
+                (r_door * 0.9, dt),
+                (r_door * 0.72, dt),
+                (r_door * 0.7, 0),
+            ],
+            trim,
+            36,
+            rot=rot_y(-math.pi / 2),
+        )
         bowl_r = r_door * 0.72
         bowl_in = min(0.08, ho * 0.5)
-        b.lathe("link_0", (xd + bowl_in, 0, zc), [(0, 0), (bowl_r * 0.6, 0.02), (bowl_r, bowl_in + dt * 0.8),
-                                                  (0, bowl_in + dt * 0.8)], glass, 36, rot=rot_y(-math.pi / 2))
+        b.lathe(
+            "link_0",
+            (xd + bowl_in, 0, zc),
+            [(0, 0), (bowl_r * 0.6, 0.02), (bowl_r, bowl_in + dt * 0.8), (0, bowl_in + dt * 0.8)],
+            glass,
+            36,
+            rot=rot_y(-math.pi / 2),
+        )
         b.box("link_0", (xd - dt * 0.8, r_door * 0.72, zc), (0.03, 0.06, 0.16), knob_mat)  # handle grip
         hinge_y = -r_door - 0.02
         b.box("link_0", (xd - dt / 2, hinge_y + 0.04, zc), (dt * 0.8, 0.1, 0.2), trim)  # hinge arm
         b.box("body", (x0 - 0.0125, hinge_y, zc), (0.025, 0.05, 0.22), trim)  # hinge block
-        revolute(b, "body", "link_0", (xd - dt / 2, hinge_y, zc), (0, 0, 1), (xd, 0, zc), FRONT,
-                 rng.uniform(1.5, 2.0), damping=float(rng.uniform(0.5, 1.5)))
+        revolute(
+            b,
+            "body",
+            "link_0",
+            (xd - dt / 2, hinge_y, zc),
+            (0, 0, 1),
+            (xd, 0, zc),
+            FRONT,
+            rng.uniform(1.5, 2.0),
+            damping=float(rng.uniform(0.5, 1.5)),
+        )
         n = 1
         # Detergent drawer in the panel slot, a housing behind it.
-        carcass(b, "body", (x0 + t, dy0 - 0.01, dz0 - 0.01), (x0 + 0.45 * d, dy0 + dw + 0.01, dz0 + dh + 0.01), 0.01,
-                trim, open_faces=("-x",))
-        overlay_drawer(b, "body", f"link_{n}", (x0 - 0.02, dy0 - 0.01, dz0 - 0.01),
-                       (x0, dy0 + dw + 0.01, dz0 + dh + 0.01),
-                       (x0 + GAP, dy0 + GAP + 0.002, dz0 + GAP + 0.002),
-                       (x0 + 0.4 * d, dy0 + dw - GAP - 0.002, dz0 + dh - 0.02), trim, knob_mat, knob_mat,
-                       travel=rng.uniform(0.6, 0.85) * 0.4 * d, handle="lip", wall=0.006, damping=0.5)
+        carcass(
+            b,
+            "body",
+            (x0 + t, dy0 - 0.01, dz0 - 0.01),
+            (x0 + 0.45 * d, dy0 + dw + 0.01, dz0 + dh + 0.01),
+            0.01,
+            trim,
+            open_faces=("-x",),
+        )
+        overlay_drawer(
+            b,
+            "body",
+            f"link_{n}",
+            (x0 - 0.02, dy0 - 0.01, dz0 - 0.01),
+            (x0, dy0 + dw + 0.01, dz0 + dh + 0.01),
+            (x0 + GAP, dy0 + GAP + 0.002, dz0 + GAP + 0.002),
+            (x0 + 0.4 * d, dy0 + dw - GAP - 0.002, dz0 + dh - 0.02),
+            trim,
+            knob_mat,
+            knob_mat,
+            travel=rng.uniform(0.6, 0.85) * 0.4 * d,
+            handle="lip",
+            wall=0.006,
+            damping=0.5,
+        )
         n += 1
         panel_x = x0
         panel_zc = zp + panel_h / 2
@@ -548,13 +840,26 @@ def washing_machine(seed: int) -> ObjectBuilder:
         xc = x1 - console_d
         ho = min(w, xc - x0) * 0.36
         xo = (x0 + xc) / 2
-        for lo, hi in (((x0, y0), (xc, -ho)), ((x0, ho), (xc, y1)), ((x0, -ho), (xo - ho, ho)),
-                       ((xo + ho, -ho), (xc, ho))):
-            b.box("body", ((lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, z1 - t / 2), (hi[0] - lo[0], hi[1] - lo[1], t),
-                  shell)
+        for lo, hi in (
+            ((x0, y0), (xc, -ho)),
+            ((x0, ho), (xc, y1)),
+            ((x0, -ho), (xo - ho, ho)),
+            ((xo + ho, -ho), (xc, ho)),
+        ):
+            b.box(
+                "body",
+                ((lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, z1 - t / 2),
+                (hi[0] - lo[0], hi[1] - lo[1], t),
+                shell,
+            )
         rr = ho * 1.05
-        b.lathe("body", (xo, 0, z1 - 0.6 * h), [(0, 0), (rr + 0.01, 0), (rr + 0.01, 0.6 * h - t), (rr, 0.6 * h - t),
-                                                (rr, 0.01), (0, 0.01)], drum, 32)
+        b.lathe(
+            "body",
+            (xo, 0, z1 - 0.6 * h),
+            [(0, 0), (rr + 0.01, 0), (rr + 0.01, 0.6 * h - t), (rr, 0.6 * h - t), (rr, 0.01), (0, 0.01)],
+            drum,
+            32,
+        )
         ch = rng.uniform(0.15, 0.25)
         b.box("body", (xc + console_d / 2, 0, z1 + ch / 2), (console_d, w, ch), trim)
         b.link("link_0", "lid")
@@ -563,26 +868,58 @@ def washing_machine(seed: int) -> ObjectBuilder:
         lid_hi = np.array([xc - 0.02, y1 - 0.02, z1 + GAP + lt])
         b.box("link_0", (lid_lo + lid_hi) / 2, lid_hi - lid_lo, shell)
         if rng.random() < 0.5:
-            b.box("link_0", ((lid_lo + lid_hi) / 2) + np.array([0, 0, lt / 2 + 0.002]),
-                  (xc - x0 - 0.2, w - 0.2, 0.004), glass)
+            b.box(
+                "link_0",
+                ((lid_lo + lid_hi) / 2) + np.array([0, 0, lt / 2 + 0.002]),
+                (xc - x0 - 0.2, w - 0.2, 0.004),
+                glass,
+            )
         b.box("link_0", (x0 + 0.03, 0, z1 + GAP + lt + 0.01), (0.04, 0.3 * w, 0.02), knob_mat)  # grip
-        revolute(b, "body", "link_0", (xc - 0.02, 0, z1 + GAP + lt), (0, 1, 0), (lid_lo + lid_hi) / 2, UP,
-                 rng.uniform(1.3, 1.55), damping=float(rng.uniform(0.5, 1.5)))
+        revolute(
+            b,
+            "body",
+            "link_0",
+            (xc - 0.02, 0, z1 + GAP + lt),
+            (0, 1, 0),
+            (lid_lo + lid_hi) / 2,
+            UP,
+            rng.uniform(1.3, 1.55),
+            damping=float(rng.uniform(0.5, 1.5)),
+        )
         n = 1
         panel_x = xc
         panel_zc = z1 + ch / 2
         b.box("body", (xc - 0.002, -0.3 * w, panel_zc), (0.004, 0.25 * w, 0.5 * ch), glass)
     # Program dial and buttons on the panel.
     y_dial = w * rng.uniform(0.15, 0.3)
-    knob_part(b, "body", f"link_{n}", (panel_x, y_dial, panel_zc), min(0.06, panel_h * 0.38), 0.05, knob_mat, mark,
-              damping=0.05)
+    knob_part(
+        b,
+        "body",
+        f"link_{n}",
+        (panel_x, y_dial, panel_zc),
+        min(0.06, panel_h * 0.38),
+        0.05,
+        knob_mat,
+        mark,
+        damping=0.05,
+    )
     n += 1
     nbut = min(int(rng.integers(0, 4)), int((y1 - 0.05 - y_dial - 0.1) / 0.06) + 1)
     for k in range(max(nbut, 0)):
-        push_button(b, "body", f"link_{n}", (panel_x, y_dial + 0.1 + k * 0.06, panel_zc), (0.012, 0.04, 0.03),
-                    knob_mat, travel=0.006, damping=0.1)
+        push_button(
+            b,
+            "body",
+            f"link_{n}",
+            (panel_x, y_dial + 0.1 + k * 0.06, panel_zc),
+            (0.012, 0.04, 0.03),
+            knob_mat,
+            travel=0.006,
+            damping=0.1,
+        )
         n += 1
-    b.transform(np.diag([1.0, -1.0, 1.0]))  # door hinge and drawer on the viewer's left (+y), dial on the right
+    b.transform(
+        np.diag([1.0, -1.0, 1.0])
+    )  # door hinge and drawer on the viewer's left (+y), dial on the right
     return b
 
 
@@ -596,9 +933,21 @@ def safe(seed: int) -> ObjectBuilder:
     handle wheel or lever (revolute, on the door); shelves inside."""
     rng = np.random.default_rng(seed)
     b = ObjectBuilder(f"{seed:05d}", "Safe")
-    shell = b.material("shell", palette.color(rng, [(0.25, 0.27, 0.30), (0.45, 0.47, 0.50), (0.55, 0.52, 0.45),
-                                                    (0.30, 0.35, 0.30), (0.70, 0.70, 0.72)]),
-                       rng.choice(["metal", "speckle"]), int(rng.integers(1 << 30)))
+    shell = b.material(
+        "shell",
+        palette.color(
+            rng,
+            [
+                (0.25, 0.27, 0.30),
+                (0.45, 0.47, 0.50),
+                (0.55, 0.52, 0.45),
+                (0.30, 0.35, 0.30),
+                (0.70, 0.70, 0.72),
+            ],
+        ),
+        rng.choice(["metal", "speckle"]),
+        int(rng.integers(1 << 30)),
+    )
     inner = palette.fabric(b, rng, "lining")
     steel = palette.metal(b, rng, "steel")
     mark = palette.accent(b, rng, "mark")
@@ -619,8 +968,19 @@ def safe(seed: int) -> ObjectBuilder:
             b.box("body", (s * d * 0.35, yy, z0 - 0.02), (0.08, 0.08, 0.04), steel)
     hinge = rng.choice(["left", "right"])
     xf = x0 - td
-    door(b, "body", "link_0", (xf, y0 + GAP, z0 + GAP), (x0, y1 - GAP, z1 - GAP), hinge, shell, steel,
-         max_angle=rng.uniform(1.5, 1.9), handle="none", damping=float(rng.uniform(2.0, 4.0)))
+    door(
+        b,
+        "body",
+        "link_0",
+        (xf, y0 + GAP, z0 + GAP),
+        (x0, y1 - GAP, z1 - GAP),
+        hinge,
+        shell,
+        steel,
+        max_angle=rng.uniform(1.5, 1.9),
+        handle="none",
+        damping=float(rng.uniform(2.0, 4.0)),
+    )
     hy = y0 - 0.015 if hinge == "left" else y1 + 0.015
     hinge_barrels(b, "body", (x0 - td / 2, hy, 0), (0, 0, 1), h, 0.025, steel, count=2)
     # Plug that fits into the opening (stays clear of the walls as the door swings out).
@@ -628,11 +988,17 @@ def safe(seed: int) -> ObjectBuilder:
     panel_frame(b, "link_0", (xf - 0.006, y0 + 0.06, z0 + 0.06), (xf, y1 - 0.06, z1 - 0.06), 0, 0.025, steel)
     side = 1 if hinge == "left" else -1  # controls towards the free edge
     dial_c = (xf, side * w * 0.12, 0.2)
-    b.cylinder("link_0", (xf - 0.005, dial_c[1], dial_c[2]), 0.12, 0.01, steel, axis="x", segments=24)  # dial ring
+    b.cylinder(
+        "link_0", (xf - 0.005, dial_c[1], dial_c[2]), 0.12, 0.01, steel, axis="x", segments=24
+    )  # dial ring
     for k in range(12):  # ticks
         a = 2 * math.pi * k / 12
-        b.box("link_0", (xf - 0.011, dial_c[1] + 0.105 * math.cos(a), dial_c[2] + 0.105 * math.sin(a)),
-              (0.002, 0.012, 0.012), mark)
+        b.box(
+            "link_0",
+            (xf - 0.011, dial_c[1] + 0.105 * math.cos(a), dial_c[2] + 0.105 * math.sin(a)),
+            (0.002, 0.012, 0.012),
+            mark,
+        )
     knob_part(b, "link_0", "link_1", (xf - 0.01, dial_c[1], dial_c[2]), 0.08, 0.05, steel, mark, damping=0.05)
     hc = np.array([xf, side * w * 0.12, -0.18])
     b.link("link_2", "handle")
@@ -647,11 +1013,24 @@ def safe(seed: int) -> ObjectBuilder:
     else:  # lever
         b.cylinder("link_2", hc + np.array([-0.02, 0, 0]), 0.045, 0.04, steel, axis="x", segments=16)
         b.box("link_2", hc + np.array([-0.05, -side * 0.1, 0]), (0.035, 0.22, 0.04), steel)
-    revolute(b, "link_0", "link_2", hc, (1, 0, 0), hc + np.array([0, 0, 0.1]), (0, side, 0), rng.uniform(1.2, 1.6),
-             damping=0.3)  # the handle turns on the door
+    revolute(
+        b,
+        "link_0",
+        "link_2",
+        hc,
+        (1, 0, 0),
+        hc + np.array([0, 0, 0.1]),
+        (0, side, 0),
+        rng.uniform(1.2, 1.6),
+        damping=0.3,
+    )  # the handle turns on the door
     if rng.random() < 0.4:  # keypad (decoration) and a little logo plate
         for i in range(4):
             for j in range(3):
-                b.box("link_0", (xf - 0.008, -side * w * 0.15 + (j - 1) * 0.05, 0.28 - i * 0.05),
-                      (0.016, 0.035, 0.035), steel)
+                b.box(
+                    "link_0",
+                    (xf - 0.008, -side * w * 0.15 + (j - 1) * 0.05, 0.28 - i * 0.05),
+                    (0.016, 0.035, 0.035),
+                    steel,
+                )
     return b

@@ -161,8 +161,14 @@ def box_piece(center, size, material: MaterialSpec, rot: np.ndarray | None = Non
     return Piece(material.name, np.concatenate(verts), np.array(faces), np.concatenate(uvs))
 
 
-def cylinder_piece(center, radius: float, height: float, material: MaterialSpec, axis: str | np.ndarray = "z",
-                   segments: int = 20) -> Piece:
+def cylinder_piece(
+    center,
+    radius: float,
+    height: float,
+    material: MaterialSpec,
+    axis: str | np.ndarray = "z",
+    segments: int = 20,
+) -> Piece:
     """Closed cylinder along ``axis`` ('x', 'y', 'z' or a unit vector) centred at ``center``."""
     if isinstance(axis, str):
         axis = np.eye(3)["xyz".index(axis)]
@@ -224,7 +230,9 @@ class ObjectBuilder:
         self.joints: list[JointSpec] = []
 
     # -- materials and geometry ----------------------------------------------------------------
-    def material(self, name: str, rgb, texture: str | None = None, seed: int = 0, tile: float = 0.5) -> MaterialSpec:
+    def material(
+        self, name: str, rgb, texture: str | None = None, seed: int = 0, tile: float = 0.5
+    ) -> MaterialSpec:
         spec = MaterialSpec(name, tuple(float(c) for c in rgb), texture, seed, tile)
         self.materials[name] = spec
         return spec
@@ -238,7 +246,9 @@ class ObjectBuilder:
     def box(self, link: str, center, size, material: MaterialSpec, rot=None) -> None:
         self.links[link].pieces.append(box_piece(center, size, material, rot))
 
-    def cylinder(self, link: str, center, radius, height, material: MaterialSpec, axis="z", segments=20) -> None:
+    def cylinder(
+        self, link: str, center, radius, height, material: MaterialSpec, axis="z", segments=20
+    ) -> None:
         self.links[link].pieces.append(cylinder_piece(center, radius, height, material, axis, segments))
 
     def add(self, link: str, piece: Piece) -> Piece:
@@ -246,15 +256,32 @@ class ObjectBuilder:
         self.links[link].pieces.append(piece)
         return piece
 
-    def lathe(self, link: str, center, profile, material: MaterialSpec, segments: int = 24, scale=(1.0, 1.0),
-              rot=None, arc: float = 2 * math.pi) -> Piece:
+    def lathe(
+        self,
+        link: str,
+        center,
+        profile,
+        material: MaterialSpec,
+        segments: int = 24,
+        scale=(1.0, 1.0),
+        rot=None,
+        arc: float = 2 * math.pi,
+    ) -> Piece:
         return self.add(link, lathe_piece(center, profile, material, segments, scale, rot, arc))
 
     def prism(self, link: str, center, polygon, height: float, material: MaterialSpec, rot=None) -> Piece:
         return self.add(link, prism_piece(center, polygon, height, material, rot))
 
-    def tube(self, link: str, points, radius: float, material: MaterialSpec, segments: int = 10,
-             caps: bool = True, end_radius: float | None = None) -> Piece:
+    def tube(
+        self,
+        link: str,
+        points,
+        radius: float,
+        material: MaterialSpec,
+        segments: int = 10,
+        caps: bool = True,
+        end_radius: float | None = None,
+    ) -> Piece:
         return self.add(link, tube_piece(points, radius, material, segments, caps, end_radius))
 
     def transform(self, rot, translate=(0.0, 0.0, 0.0)) -> None:
@@ -275,10 +302,28 @@ class ObjectBuilder:
             j.axis = rot @ j.axis * (det if j.type in ("revolute", "continuous") else 1.0)
 
     # -- joints ---------------------------------------------------------------------------------
-    def joint(self, type: str, parent: str, child: str, anchor=(0, 0, 0), axis=(0, 0, 1), lower=0.0, upper=0.0,
-              damping: float | None = None) -> JointSpec:
-        j = JointSpec(f"joint_{len(self.joints)}", type, parent, child, np.asarray(anchor, float),
-                      np.asarray(axis, float) / np.linalg.norm(axis), float(lower), float(upper), damping)
+    def joint(
+        self,
+        type: str,
+        parent: str,
+        child: str,
+        anchor=(0, 0, 0),
+        axis=(0, 0, 1),
+        lower=0.0,
+        upper=0.0,
+        damping: float | None = None,
+    ) -> JointSpec:
+        j = JointSpec(
+            f"joint_{len(self.joints)}",
+            type,
+            parent,
+            child,
+            np.asarray(anchor, float),
+            np.asarray(axis, float) / np.linalg.norm(axis),
+            float(lower),
+            float(upper),
+            damping,
+        )
         self.joints.append(j)
         return j
 
@@ -301,15 +346,30 @@ class ObjectBuilder:
         for n in names:
             offset = tuple(float(-x) for x in anchor_mesh[n])
             geom = Geometry("mesh", filename=f"textured_objs/{n}.obj")
-            links.append(Link(n, visuals=(Visual(geom, Origin(xyz=offset), name=n),),
-                              collisions=(Collision(geom, Origin(xyz=offset)),)))
+            links.append(
+                Link(
+                    n,
+                    visuals=(Visual(geom, Origin(xyz=offset), name=n),),
+                    collisions=(Collision(geom, Origin(xyz=offset)),),
+                )
+            )
         joints = [Joint(f"joint_{len(self.joints)}", "fixed", "base", roots[0], Origin(rpy=ROOT_RPY))]
         for j in self.joints:
             rel = anchor_mesh[j.child] - anchor_mesh[j.parent]
             limit = None if j.type in ("fixed", "continuous") else Limit(j.lower, j.upper, 100.0, 10.0)
             dyn = Dynamics(damping=j.damping) if j.damping is not None else None
-            joints.append(Joint(j.name, j.type, j.parent, j.child, Origin(xyz=tuple(float(x) for x in rel)),
-                                tuple(float(x) for x in _clean(_R_ROOT_INV @ j.axis)), limit, dyn))
+            joints.append(
+                Joint(
+                    j.name,
+                    j.type,
+                    j.parent,
+                    j.child,
+                    Origin(xyz=tuple(float(x) for x in rel)),
+                    tuple(float(x) for x in _clean(_R_ROOT_INV @ j.axis)),
+                    limit,
+                    dyn,
+                )
+            )
         return Robot(f"{self.category}_{self.name}", tuple(links), tuple(joints))
 
     def semantics(self) -> str:
@@ -332,8 +392,12 @@ class ObjectBuilder:
         for n, lk in self.links.items():
             _write_link_obj(out / "textured_objs", n, lk.pieces, self.materials)
         (out / "mobility.urdf").write_text(to_xml(self.robot()))
-        (out / "meta.json").write_text(json.dumps({"model_cat": self.category, "model_id": self.name,
-                                                   "generator": "mjx_iad.objects"}, indent=1) + "\n")
+        (out / "meta.json").write_text(
+            json.dumps(
+                {"model_cat": self.category, "model_id": self.name, "generator": "mjx_iad.objects"}, indent=1
+            )
+            + "\n"
+        )
         (out / "semantics.txt").write_text(self.semantics())
         return out
 
@@ -372,8 +436,15 @@ def _write_link_obj(folder: Path, name: str, pieces: list[Piece], materials: dic
 # ---------------------------------------------------------------------------------------------
 
 
-def lathe_piece(center, profile, material: MaterialSpec, segments: int = 24, scale=(1.0, 1.0), rot=None,
-                arc: float = 2 * math.pi) -> Piece:
+def lathe_piece(
+    center,
+    profile,
+    material: MaterialSpec,
+    segments: int = 24,
+    scale=(1.0, 1.0),
+    rot=None,
+    arc: float = 2 * math.pi,
+) -> Piece:
     """A surface of revolution: ``profile`` is a list of (r, h) points revolved about the local z axis.
 
     Walk the profile counter-clockwise around the solid's cross-section in the (r, h) plane (solid on
@@ -445,7 +516,7 @@ def prism_piece(center, polygon, height: float, material: MaterialSpec, rot=None
         perim += length
     v = np.asarray(verts, float) @ rot_m.T + np.asarray(center, float)
     uv = np.asarray(uvs, float)
-    uv[2 * n:] /= material.tile
+    uv[2 * n :] /= material.tile
     return Piece(material.name, v, np.asarray(faces, int), uv)
 
 
@@ -464,8 +535,14 @@ def rounded_rect(width: float, height: float, radius: float, corner_segments: in
     return np.array(pts)
 
 
-def tube_piece(points, radius: float, material: MaterialSpec, segments: int = 10, caps: bool = True,
-               end_radius: float | None = None) -> Piece:
+def tube_piece(
+    points,
+    radius: float,
+    material: MaterialSpec,
+    segments: int = 10,
+    caps: bool = True,
+    end_radius: float | None = None,
+) -> Piece:
     """A round tube of ``radius`` swept along a polyline (world points), capped at both ends.
 
     With ``end_radius`` the radius tapers linearly (by arc length) to that value at the last point.
@@ -511,5 +588,9 @@ def tube_piece(points, radius: float, material: MaterialSpec, segments: int = 10
             for j in range(segments):
                 a, b = i * m + j, i * m + j + 1
                 faces.append((centre, b, a) if sign < 0 else (centre, a, b))
-    return Piece(material.name, np.asarray(verts, float), np.asarray(faces, int), np.asarray(uvs, float) / material.tile)
-
+    return Piece(
+        material.name,
+        np.asarray(verts, float),
+        np.asarray(faces, int),
+        np.asarray(uvs, float) / material.tile,
+    )

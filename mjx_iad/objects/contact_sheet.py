@@ -45,11 +45,13 @@ def contact_sheet(out: Path, seed: int = 0, tile: int = 256, cols: int = 6) -> P
             convert(src, Path(tmp) / f"{c}_mjcf")
             img = np.ascontiguousarray(render_object(Path(tmp) / f"{c}_mjcf" / "model.xml", tile)[:, :, ::-1])
             split = "train" if c in TRAIN_CATEGORIES else "test"
-            cv2.putText(img, f"{c} ({split})", (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
+            cv2.putText(
+                img, f"{c} ({split})", (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA
+            )
             tiles.append(img)
     while len(tiles) % cols:
         tiles.append(np.zeros_like(tiles[0]))
-    rows = [np.concatenate(tiles[i:i + cols], axis=1) for i in range(0, len(tiles), cols)]
+    rows = [np.concatenate(tiles[i : i + cols], axis=1) for i in range(0, len(tiles), cols)]
     out.parent.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(out), np.concatenate(rows, axis=0))
     return out

@@ -26,8 +26,17 @@ def _plastic_or_metal(b: ObjectBuilder, rng, name: str):
     return b.material(name, palette.color(rng, options), "noise", int(rng.integers(1 << 30)))
 
 
-def _ring(b: ObjectBuilder, link: str, center, r_in: float, r_out: float, h: float, mat, scale=(1.0, 1.0),
-          segments: int = 32) -> None:
+def _ring(
+    b: ObjectBuilder,
+    link: str,
+    center,
+    r_in: float,
+    r_out: float,
+    h: float,
+    mat,
+    scale=(1.0, 1.0),
+    segments: int = 32,
+) -> None:
     """A flat annulus (washer) of height ``h`` standing on ``center``."""
     b.lathe(link, center, [(r_in, 0), (r_out, 0), (r_out, h), (r_in, h), (r_in, 0)], mat, segments, scale)
 
@@ -35,7 +44,9 @@ def _ring(b: ObjectBuilder, link: str, center, r_in: float, r_out: float, h: flo
 def _bead(b: ObjectBuilder, link: str, z: float, r: float, size: float, mat, segments: int = 32) -> None:
     """A rounded rim bead: a ring with a half-round outer edge, centred on radius ``r`` at height ``z``."""
     prof = [(r - size, z - size)]
-    prof += [(r + size * math.cos(a), z + size * math.sin(a)) for a in np.linspace(-math.pi / 2, math.pi / 2, 5)]
+    prof += [
+        (r + size * math.cos(a), z + size * math.sin(a)) for a in np.linspace(-math.pi / 2, math.pi / 2, 5)
+    ]
     prof += [(r - size, z + size), (r - size, z - size)]
     b.lathe(link, (0, 0, 0), prof, mat, segments)
 
@@ -53,8 +64,12 @@ def trash_can(seed: int) -> ObjectBuilder:
     style = rng.choice(["hinged", "pedal", "swing"], p=[0.4, 0.35, 0.25])
     shell = _plastic_or_metal(b, rng, "shell")
     lid_mat = _plastic_or_metal(b, rng, "lid") if rng.random() < 0.5 else shell
-    inner = b.material("inner", palette.color(rng, [(0.15, 0.15, 0.16), (0.35, 0.35, 0.38)]), "speckle",
-                       int(rng.integers(1 << 30)))
+    inner = b.material(
+        "inner",
+        palette.color(rng, [(0.15, 0.15, 0.16), (0.35, 0.35, 0.38)]),
+        "speckle",
+        int(rng.integers(1 << 30)),
+    )
     trim = palette.rubber(b, rng, "trim")
     h = rng.uniform(1.1, 1.6)
     wall = rng.uniform(0.012, 0.02)
@@ -84,7 +99,8 @@ def trash_can(seed: int) -> ObjectBuilder:
             dome = rng.uniform(0.0, 0.12)
             r = rt + over
             prof = [(0, 0), (r, 0), (r, lid_t * 0.6)] + [
-                (r * math.cos(a), lid_t * 0.6 + dome * math.sin(a)) for a in np.linspace(0.3, math.pi / 2, 5)]
+                (r * math.cos(a), lid_t * 0.6 + dome * math.sin(a)) for a in np.linspace(0.3, math.pi / 2, 5)
+            ]
             prof[-1] = (0.0, lid_t * 0.6 + dome)
             b.lathe("link_0", (0, 0, zl), prof, lid_mat, 32)
             back_x = r
@@ -98,8 +114,17 @@ def trash_can(seed: int) -> ObjectBuilder:
         anchor = (back_x + 0.012, 0, zl + 0.012)
         if style == "hinged":  # a tab at the front to lift it by
             b.box("link_0", (-back_x - 0.02, 0, zl + lid_t * 0.3), (0.06, 0.18, lid_t * 0.6), trim)
-        revolute(b, "body", "link_0", anchor, (0, 1, 0), (0, 0, zl), UP, rng.uniform(1.3, 1.9),
-                 damping=float(rng.uniform(0.5, 1.5)))
+        revolute(
+            b,
+            "body",
+            "link_0",
+            anchor,
+            (0, 1, 0),
+            (0, 0, zl),
+            UP,
+            rng.uniform(1.3, 1.9),
+            damping=float(rng.uniform(0.5, 1.5)),
+        )
         if style == "pedal":
             pl, pw = rng.uniform(0.12, 0.2), rng.uniform(0.2, 0.35)
             zp = z0 + rng.uniform(0.06, 0.1)
@@ -108,10 +133,24 @@ def trash_can(seed: int) -> ObjectBuilder:
             b.link("link_1", "pedal")
             b.box("link_1", (front_bottom - 0.02 - pl / 2 - GAP, 0, zp), (pl, pw, 0.03), lid_mat)
             for s in (-1, 1):  # side arms back to the pivot
-                b.box("link_1", (front_bottom - 0.02 - GAP, s * (pw * 0.3 + 0.02), zp), (0.04, 0.03, 0.03), lid_mat)
+                b.box(
+                    "link_1",
+                    (front_bottom - 0.02 - GAP, s * (pw * 0.3 + 0.02), zp),
+                    (0.04, 0.03, 0.03),
+                    lid_mat,
+                )
             travel = min(rng.uniform(0.25, 0.45), 0.9 * math.asin(min(1.0, (zp - z0 + 0.02) / (pl + 0.05))))
-            revolute(b, "body", "link_1", pivot, (0, 1, 0), (front_bottom - pl, 0, zp), DOWN, travel,
-                     damping=float(rng.uniform(0.3, 1.0)))
+            revolute(
+                b,
+                "body",
+                "link_1",
+                pivot,
+                (0, 1, 0),
+                (front_bottom - pl, 0, zp),
+                DOWN,
+                travel,
+                damping=float(rng.uniform(0.3, 1.0)),
+            )
     else:  # swing: a fixed top cover with a flap turning about a horizontal axis through its middle
         ct = rng.uniform(0.04, 0.07)
         if shape == "round":
@@ -123,16 +162,33 @@ def trash_can(seed: int) -> ObjectBuilder:
         else:
             fx, fy = half_x * rng.uniform(0.5, 0.65), half_y * rng.uniform(0.55, 0.7)
             x0, x1, y0, y1 = -half_x - over, half_x + over, -half_y - over, half_y + over
-            for lo, hi in (((x0, y0), (x1, -fy - GAP)), ((x0, fy + GAP), (x1, y1)),
-                           ((x0, -fy - GAP), (-fx - GAP, fy + GAP)), ((fx + GAP, -fy - GAP), (x1, fy + GAP))):
-                b.box("body", ((lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, zl + ct / 2), (hi[0] - lo[0], hi[1] - lo[1], ct),
-                      lid_mat)
+            for lo, hi in (
+                ((x0, y0), (x1, -fy - GAP)),
+                ((x0, fy + GAP), (x1, y1)),
+                ((x0, -fy - GAP), (-fx - GAP, fy + GAP)),
+                ((fx + GAP, -fy - GAP), (x1, fy + GAP)),
+            ):
+                b.box(
+                    "body",
+                    ((lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, zl + ct / 2),
+                    (hi[0] - lo[0], hi[1] - lo[1], ct),
+                    lid_mat,
+                )
             b.link("link_0", "lid")
             b.box("link_0", (0, 0, zl + ct / 2), (2 * fx, 2 * fy, ct * 0.6), lid_mat)
             b.box("link_0", (-fx * 0.6, 0, zl + ct * 0.8 + 0.004), (0.04, fy, 0.008), trim)
         b.cylinder("body", (0, 0, zl - 0.01), 0.03, 0.02, trim)  # (hidden stop under the flap)
-        revolute(b, "body", "link_0", (0, 0, zl + ct / 2), (0, 1, 0), (-0.1, 0, zl), DOWN, rng.uniform(0.8, 1.2),
-                 damping=float(rng.uniform(0.2, 0.8)))
+        revolute(
+            b,
+            "body",
+            "link_0",
+            (0, 0, zl + ct / 2),
+            (0, 1, 0),
+            (-0.1, 0, zl),
+            DOWN,
+            rng.uniform(0.8, 1.2),
+            damping=float(rng.uniform(0.2, 0.8)),
+        )
     return b
 
 
@@ -141,8 +197,17 @@ def trash_can(seed: int) -> ObjectBuilder:
 # ---------------------------------------------------------------------------------------------
 
 
-def _side_handle(b: ObjectBuilder, link: str, x_attach_top: float, x_attach_bot: float, z_top: float, z_bot: float,
-                 reach: float, radius: float, mat) -> None:
+def _side_handle(
+    b: ObjectBuilder,
+    link: str,
+    x_attach_top: float,
+    x_attach_bot: float,
+    z_top: float,
+    z_bot: float,
+    reach: float,
+    radius: float,
+    mat,
+) -> None:
     """A D-shaped handle on the +x side: out from the body at z_top, down, and back in at z_bot."""
     xo = max(x_attach_top, x_attach_bot) + reach
     rc = min(reach * 0.6, (z_top - z_bot) * 0.3)
@@ -160,8 +225,12 @@ def kettle(seed: int) -> ObjectBuilder:
     b = ObjectBuilder(f"{seed:05d}", "Kettle")
     style = rng.choice(["electric", "stovetop"])
     body_mat = _plastic_or_metal(b, rng, "shell")
-    trim = b.material("trim", palette.color(rng, [(0.10, 0.10, 0.11), (0.25, 0.25, 0.27), (0.92, 0.92, 0.92)]),
-                      "noise", int(rng.integers(1 << 30)))
+    trim = b.material(
+        "trim",
+        palette.color(rng, [(0.10, 0.10, 0.11), (0.25, 0.25, 0.27), (0.92, 0.92, 0.92)]),
+        "noise",
+        int(rng.integers(1 << 30)),
+    )
     inner = palette.metal(b, rng, "inner")
     if style == "electric":
         h = rng.uniform(1.0, 1.45)
@@ -189,7 +258,9 @@ def kettle(seed: int) -> ObjectBuilder:
     if style == "stovetop":
         heights = [0.0, 0.25 * hb, 0.5 * hb, 0.78 * hb, 0.94 * hb, hb]
     b.lathe("body", (0, 0, zb), vessel_profile(radii, heights, 0.02), body_mat, 32)
-    b.lathe("body", (0, 0, zb + 0.03), [(0, 0), (radii[0] - 0.025, 0), (radii[0] - 0.025, 0.01), (0, 0.01)], inner)
+    b.lathe(
+        "body", (0, 0, zb + 0.03), [(0, 0), (radii[0] - 0.025, 0), (radii[0] - 0.025, 0.01), (0, 0.01)], inner
+    )
     zt = zb + hb
     arch_clear = math.inf  # free height above the rim (under an arched handle)
     hr = rng.uniform(0.035, 0.055)
@@ -201,29 +272,46 @@ def kettle(seed: int) -> ObjectBuilder:
         r_s0 = float(np.interp(0.3 * hb, heights, radii))
         reach = rng.uniform(0.25, 0.4)
         rise = zt - z_s0 + rng.uniform(0.0, 0.1)
-        pts = [(-r_s0 + 0.06, 0, z_s0), (-r_s0 - 0.25 * reach, 0, z_s0 + 0.3 * rise),
-               (-r_s0 - 0.6 * reach, 0, z_s0 + 0.7 * rise), (-r_s0 - reach, 0, z_s0 + rise)]
-        b.tube("body", pts, rng.uniform(0.07, 0.09), body_mat, segments=14, end_radius=rng.uniform(0.03, 0.045))
+        pts = [
+            (-r_s0 + 0.06, 0, z_s0),
+            (-r_s0 - 0.25 * reach, 0, z_s0 + 0.3 * rise),
+            (-r_s0 - 0.6 * reach, 0, z_s0 + 0.7 * rise),
+            (-r_s0 - reach, 0, z_s0 + rise),
+        ]
+        b.tube(
+            "body", pts, rng.uniform(0.07, 0.09), body_mat, segments=14, end_radius=rng.uniform(0.03, 0.045)
+        )
         if rng.random() < 0.6:  # arched handle over the lid, front to back, on two posts
             half = rt + 0.08
             r_mid = radii[3]
             f = float(np.clip((r_mid - half) / (r_mid - radii[4]), 0.0, 1.0))
             z_feet = zb + heights[3] + f * (heights[4] - heights[3])
             arch_h = rng.uniform(0.35, 0.5)
-            pts = [(-half, 0, z_feet - 0.02)] + [tuple(p) for p in arc_points(
-                (0, 0, z_feet + 0.1), half, math.pi, 0, 13, u=(1, 0, 0), v=(0, 0, arch_h / half))] + [
-                (half, 0, z_feet - 0.02)]
+            pts = (
+                [(-half, 0, z_feet - 0.02)]
+                + [
+                    tuple(p)
+                    for p in arc_points(
+                        (0, 0, z_feet + 0.1), half, math.pi, 0, 13, u=(1, 0, 0), v=(0, 0, arch_h / half)
+                    )
+                ]
+                + [(half, 0, z_feet - 0.02)]
+            )
             b.tube("body", pts, hr, trim, segments=12)
             arch_clear = z_feet + 0.1 + arch_h - hr - zt
         else:
-            _side_handle(b, "body", x_top, x_bot, zb + 0.9 * hb, zb + 0.2 * hb, rng.uniform(0.22, 0.32), hr, trim)
+            _side_handle(
+                b, "body", x_top, x_bot, zb + 0.9 * hb, zb + 0.2 * hb, rng.uniform(0.22, 0.32), hr, trim
+            )
     else:
         b.box("body", (-rt - 0.03, 0, zt - 0.04), (0.1, 0.16, 0.05), body_mat, rot=rot_y(0.35))  # pouring lip
         if rng.random() < 0.6:  # water level window on the side
             win = palette.glass(b, rng, "window")
             zc = zb + 0.5 * hb
             rc = float(np.interp(0.5 * hb, heights, radii))
-            b.box("body", (0, rc + 0.002, zc), (0.12, 0.01, 0.6 * hb), win)  # (+y here: the front after turning)
+            b.box(
+                "body", (0, rc + 0.002, zc), (0.12, 0.01, 0.6 * hb), win
+            )  # (+y here: the front after turning)
         _side_handle(b, "body", x_top, x_bot, zb + 0.9 * hb, zb + 0.2 * hb, rng.uniform(0.22, 0.32), hr, trim)
     # Lid.
     b.link("link_0", "lid")
@@ -235,22 +323,55 @@ def kettle(seed: int) -> ObjectBuilder:
     prof += [(r_lid * math.cos(a), lid_t * 0.5 + dome * math.sin(a)) for a in np.linspace(0.4, 1.2, 3)]
     prof += [(0, lid_t * 0.5 + dome)]
     b.lathe("link_0", (0, 0, zl), prof, body_mat if rng.random() < 0.5 else trim, 32)
-    b.lathe("link_0", (0, 0, zl - 0.03), [(0, 0), (rt - 0.02 - GAP, 0), (rt - 0.02 - GAP, 0.03), (0, 0.03)], inner)
+    b.lathe(
+        "link_0", (0, 0, zl - 0.03), [(0, 0), (rt - 0.02 - GAP, 0), (rt - 0.02 - GAP, 0.03), (0, 0.03)], inner
+    )
     if style == "electric":
         b.box("link_0", (x_top + 0.02, 0, zl + 0.015), (0.08, 0.12, 0.03), trim)  # hinge tongue
         anchor = (x_top + 0.05, 0, zl + 0.03)
-        revolute(b, "body", "link_0", anchor, (0, 1, 0), (0, 0, zl), UP, rng.uniform(1.0, 1.4),
-                 damping=float(rng.uniform(0.2, 0.6)))
+        revolute(
+            b,
+            "body",
+            "link_0",
+            anchor,
+            (0, 1, 0),
+            (0, 0, zl),
+            UP,
+            rng.uniform(1.0, 1.4),
+            damping=float(rng.uniform(0.2, 0.6)),
+        )
         if rng.random() < 0.6:  # lid release button on top of the handle
-            push_button(b, "body", "link_1", (x_top + 0.2, 0, zb + 0.9 * hb + hr), (0.08, 0.06, 0.025), trim,
-                        travel=rng.uniform(0.01, 0.015), outward=UP, damping=0.2)
+            push_button(
+                b,
+                "body",
+                "link_1",
+                (x_top + 0.2, 0, zb + 0.9 * hb + hr),
+                (0.08, 0.06, 0.025),
+                trim,
+                travel=rng.uniform(0.01, 0.015),
+                outward=UP,
+                damping=0.2,
+            )
     else:
-        b.lathe("link_0", (0, 0, zl + lid_t * 0.5 + dome - 0.005),
-                [(0, 0), (0.05, 0), (0.04, 0.05), (0.07, 0.07), (0.06, 0.09), (0, 0.09)], trim, 16)  # knob
+        b.lathe(
+            "link_0",
+            (0, 0, zl + lid_t * 0.5 + dome - 0.005),
+            [(0, 0), (0.05, 0), (0.04, 0.05), (0.07, 0.07), (0.06, 0.09), (0, 0.09)],
+            trim,
+            16,
+        )  # knob
         lid_top = lid_t * 0.5 + dome + 0.085
         travel = min(rng.uniform(0.1, 0.2), arch_clear - lid_top - 0.03)
-        b.joint("prismatic", "body", "link_0", anchor=(0, 0, zl), axis=UP, lower=0.0, upper=travel,
-                damping=float(rng.uniform(0.2, 0.6)))
+        b.joint(
+            "prismatic",
+            "body",
+            "link_0",
+            anchor=(0, 0, zl),
+            axis=UP,
+            lower=0.0,
+            upper=travel,
+            damping=float(rng.uniform(0.2, 0.6)),
+        )
     b.transform(rot_z(math.pi / 2))  # spout to -y, handle to +y: the usual camera sees the profile
     return b
 
@@ -265,10 +386,18 @@ def kitchen_pot(seed: int) -> ObjectBuilder:
     rng = np.random.default_rng(seed)
     b = ObjectBuilder(f"{seed:05d}", "KitchenPot")
     pot = _plastic_or_metal(b, rng, "pot") if rng.random() < 0.4 else palette.metal(b, rng, "pot")
-    inner = b.material("inner", palette.color(rng, [(0.15, 0.15, 0.16), (0.7, 0.7, 0.72), (0.9, 0.9, 0.9)]),
-                       "speckle", int(rng.integers(1 << 30)))
-    grip = b.material("grip", palette.color(rng, [(0.08, 0.08, 0.09), (0.30, 0.20, 0.15), (0.6, 0.6, 0.62)]),
-                      "noise", int(rng.integers(1 << 30)))
+    inner = b.material(
+        "inner",
+        palette.color(rng, [(0.15, 0.15, 0.16), (0.7, 0.7, 0.72), (0.9, 0.9, 0.9)]),
+        "speckle",
+        int(rng.integers(1 << 30)),
+    )
+    grip = b.material(
+        "grip",
+        palette.color(rng, [(0.08, 0.08, 0.09), (0.30, 0.20, 0.15), (0.6, 0.6, 0.62)]),
+        "noise",
+        int(rng.integers(1 << 30)),
+    )
     lid_mat = palette.glass(b, rng, "lid") if rng.random() < 0.4 else pot
     r = rng.uniform(0.55, 0.75)
     h = r * rng.uniform(0.6, 1.1)
@@ -279,7 +408,9 @@ def kitchen_pot(seed: int) -> ObjectBuilder:
     radii = [r - bottom_round, r - bottom_round * 0.3, r, r, r + 0.015]
     heights = [0.0, bottom_round * 0.5, bottom_round, h - 0.01, h]
     b.lathe("body", (0, 0, z0), vessel_profile(radii, heights, wall), pot, 36)
-    b.lathe("body", (0, 0, z0 + wall), [(0, 0), (r - wall - 0.01, 0), (r - wall - 0.01, 0.002), (0, 0.002)], inner)
+    b.lathe(
+        "body", (0, 0, z0 + wall), [(0, 0), (r - wall - 0.01, 0), (r - wall - 0.01, 0.002), (0, 0.002)], inner
+    )
     zt = z0 + h
     style = rng.choice(["two", "long"], p=[0.65, 0.35])
     hz = zt - rng.uniform(0.08, 0.2)
@@ -288,9 +419,14 @@ def kitchen_pot(seed: int) -> ObjectBuilder:
         reach = rng.uniform(0.12, 0.22)
         span = rng.uniform(0.18, 0.3)
         for s in (-1, 1):
-            pts = [(-span / 2, s * (r - 0.01), hz), (-span / 2, s * (r + reach * 0.8), hz),
-                   (-span / 4, s * (r + reach), hz), (span / 4, s * (r + reach), hz), (span / 2, s * (r + reach * 0.8), hz),
-                   (span / 2, s * (r - 0.01), hz)]
+            pts = [
+                (-span / 2, s * (r - 0.01), hz),
+                (-span / 2, s * (r + reach * 0.8), hz),
+                (-span / 4, s * (r + reach), hz),
+                (span / 4, s * (r + reach), hz),
+                (span / 2, s * (r + reach * 0.8), hz),
+                (span / 2, s * (r - 0.01), hz),
+            ]
             b.tube("body", pts, hr, grip, segments=10)
     else:
         length = rng.uniform(0.5, 0.7)
@@ -302,20 +438,38 @@ def kitchen_pot(seed: int) -> ObjectBuilder:
     zl = zt + GAP
     rl = r + 0.02
     dome = rng.uniform(0.04, 0.15)
-    prof = [(0, 0), (rl, 0), (rl, 0.012)] + [(rl * math.cos(a), 0.012 + dome * math.sin(a))
-                                             for a in np.linspace(0.25, math.pi / 2 - 0.15, 5)] + [(0, 0.012 + dome)]
+    prof = (
+        [(0, 0), (rl, 0), (rl, 0.012)]
+        + [(rl * math.cos(a), 0.012 + dome * math.sin(a)) for a in np.linspace(0.25, math.pi / 2 - 0.15, 5)]
+        + [(0, 0.012 + dome)]
+    )
     b.lathe("link_0", (0, 0, zl), prof, lid_mat, 36)
     _ring(b, "link_0", (0, 0, zl - 0.025), r - wall - GAP - 0.012, r - wall - GAP, 0.026, pot)  # lip
     _ring(b, "link_0", (0, 0, zl + 0.004), rl - 0.015, rl + 0.004, 0.012, pot)  # rim band
     ztop = zl + 0.012 + dome
     if rng.random() < 0.6:
-        b.lathe("link_0", (0, 0, ztop - 0.01), [(0, 0), (0.05, 0), (0.04, 0.05), (0.09, 0.07), (0.085, 0.1),
-                                                (0, 0.11)], grip, 20)
+        b.lathe(
+            "link_0",
+            (0, 0, ztop - 0.01),
+            [(0, 0), (0.05, 0), (0.04, 0.05), (0.09, 0.07), (0.085, 0.1), (0, 0.11)],
+            grip,
+            20,
+        )
     else:
-        pts = arc_points((0, 0, ztop - 0.01), rng.uniform(0.08, 0.12), 0, math.pi, 9, u=(0, 1, 0), v=(0, 0, 1))
+        pts = arc_points(
+            (0, 0, ztop - 0.01), rng.uniform(0.08, 0.12), 0, math.pi, 9, u=(0, 1, 0), v=(0, 0, 1)
+        )
         b.tube("link_0", pts, 0.02, grip, segments=8)
-    b.joint("prismatic", "body", "link_0", anchor=(0, 0, zl), axis=UP, lower=0.0, upper=rng.uniform(0.1, 0.3),
-            damping=float(rng.uniform(0.2, 0.8)))
+    b.joint(
+        "prismatic",
+        "body",
+        "link_0",
+        anchor=(0, 0, zl),
+        axis=UP,
+        lower=0.0,
+        upper=rng.uniform(0.1, 0.3),
+        damping=float(rng.uniform(0.2, 0.8)),
+    )
     return b
 
 
@@ -352,8 +506,17 @@ def box(seed: int) -> ObjectBuilder:
         b.box("body", (-d / 2 - 0.006, 0, zt - 0.04), (0.012, 0.08, 0.06), trim)
         for s in (-1, 1):
             b.box("body", (d / 2 + 0.004, s * w * 0.3, zt - 0.03), (0.008, 0.1, 0.06), trim)  # hinge leaves
-        revolute(b, "body", "link_0", (d / 2 + 0.005, 0, zl), (0, 1, 0), (0, 0, zl), UP, rng.uniform(1.4, 2.0),
-                 damping=damping)
+        revolute(
+            b,
+            "body",
+            "link_0",
+            (d / 2 + 0.005, 0, zl),
+            (0, 1, 0),
+            (0, 0, zl),
+            UP,
+            rng.uniform(1.4, 2.0),
+            damping=damping,
+        )
         return b
     mat = palette.cardboard(b, rng, "cardboard")
     inner = b.material("inner", np.clip(np.asarray(mat.rgb) * 0.8, 0, 1), "cardboard", mat.seed + 1)
@@ -364,10 +527,18 @@ def box(seed: int) -> ObjectBuilder:
         b.box("body", (s * (d / 2 - t / 2), 0, (z0 + hx) / 2), (t, w, hx - z0), mat)  # front / back
         b.box("body", (0, s * (w / 2 - t / 2), (z0 + zt) / 2), (d - 2 * t, t, h), mat)  # sides
     b.box("body", (0, 0, z0 + t / 2), (d - 2 * t, w - 2 * t, t), inner)
-    tape = b.material("tape", palette.color(rng, [(0.80, 0.65, 0.40), (0.85, 0.85, 0.80), (0.60, 0.45, 0.30)]),
-                      "noise", int(rng.integers(1 << 30)))
-    b.box("body", (-d / 2 - 0.001, rng.uniform(-0.2, 0.2) * w, z0 + rng.uniform(0.3, 0.6) * h),
-          (0.002, rng.uniform(0.2, 0.35) * w, rng.uniform(0.1, 0.2) * h), tape)  # a label
+    tape = b.material(
+        "tape",
+        palette.color(rng, [(0.80, 0.65, 0.40), (0.85, 0.85, 0.80), (0.60, 0.45, 0.30)]),
+        "noise",
+        int(rng.integers(1 << 30)),
+    )
+    b.box(
+        "body",
+        (-d / 2 - 0.001, rng.uniform(-0.2, 0.2) * w, z0 + rng.uniform(0.3, 0.6) * h),
+        (0.002, rng.uniform(0.2, 0.35) * w, rng.uniform(0.1, 0.2) * h),
+        tape,
+    )  # a label
     n = 0
     if four:  # minor flaps on the sides (y), under the major ones
         depth = d / 2 * rng.uniform(0.8, 1.0)
@@ -376,8 +547,17 @@ def box(seed: int) -> ObjectBuilder:
             b.link(name, "rotation_lid")
             y_out = s * w / 2
             b.box(name, (0, y_out - s * depth / 2, zt + t / 2), (d - 2 * t - 2 * GAP, depth, t), mat)
-            revolute(b, "body", name, (0, y_out, zt), (1, 0, 0), (0, y_out - s * depth / 2, zt), UP,
-                     rng.uniform(3.0, 4.2), damping=damping)
+            revolute(
+                b,
+                "body",
+                name,
+                (0, y_out, zt),
+                (1, 0, 0),
+                (0, y_out - s * depth / 2, zt),
+                UP,
+                rng.uniform(3.0, 4.2),
+                damping=damping,
+            )
             n += 1
     zm = hx + GAP
     for s in (-1, 1):  # major flaps on the front / back (x), meeting in the middle
@@ -386,8 +566,17 @@ def box(seed: int) -> ObjectBuilder:
         x_out = s * d / 2
         depth = d / 2 - GAP
         b.box(name, (x_out - s * depth / 2, 0, zm + t / 2), (depth, w, t), mat)
-        revolute(b, "body", name, (x_out, 0, zm), (0, 1, 0), (x_out - s * depth / 2, 0, zm), UP,
-                 rng.uniform(3.0, 4.2), damping=damping)
+        revolute(
+            b,
+            "body",
+            name,
+            (x_out, 0, zm),
+            (0, 1, 0),
+            (x_out - s * depth / 2, 0, zm),
+            UP,
+            rng.uniform(3.0, 4.2),
+            damping=damping,
+        )
         n += 1
     return b
 
@@ -403,8 +592,9 @@ def bucket(seed: int) -> ObjectBuilder:
     b = ObjectBuilder(f"{seed:05d}", "Bucket")
     shell = _plastic_or_metal(b, rng, "shell")
     wire = palette.metal(b, rng, "wire")
-    grip = b.material("grip", palette.color(rng, palette.PLASTICS + [(0.3, 0.2, 0.12)]), "noise",
-                      int(rng.integers(1 << 30)))
+    grip = b.material(
+        "grip", palette.color(rng, palette.PLASTICS + [(0.3, 0.2, 0.12)]), "noise", int(rng.integers(1 << 30))
+    )
     rt = rng.uniform(0.55, 0.72)
     rb = rt * rng.uniform(0.7, 0.88)
     h = rng.uniform(0.85, 1.3)
@@ -442,8 +632,17 @@ def bucket(seed: int) -> ObjectBuilder:
         top = pivot + r @ np.array([0, 0, c])
         b.cylinder("link_0", top, hr * 2.6, a * 0.5, grip, axis="y", segments=12)
     apex = pivot + r @ np.array([0, 0, c])
-    revolute(b, "body", "link_0", pivot, (0, 1, 0), apex, UP, lower + rng.uniform(0.8, 1.0) * lower,
-             damping=float(rng.uniform(0.05, 0.3)))
+    revolute(
+        b,
+        "body",
+        "link_0",
+        pivot,
+        (0, 1, 0),
+        apex,
+        UP,
+        lower + rng.uniform(0.8, 1.0) * lower,
+        damping=float(rng.uniform(0.05, 0.3)),
+    )
     return b
 
 
@@ -457,9 +656,16 @@ def toilet(seed: int) -> ObjectBuilder:
     rng = np.random.default_rng(seed)
     b = ObjectBuilder(f"{seed:05d}", "Toilet")
     ceramic = palette.ceramic(b, rng, "ceramic")
-    seat_mat = ceramic if rng.random() < 0.4 else b.material(
-        "seat", palette.color(rng, palette.CERAMICS + [(0.15, 0.15, 0.16), (0.62, 0.45, 0.28)]),
-        rng.choice(["noise", "wood"]), int(rng.integers(1 << 30)))
+    seat_mat = (
+        ceramic
+        if rng.random() < 0.4
+        else b.material(
+            "seat",
+            palette.color(rng, palette.CERAMICS + [(0.15, 0.15, 0.16), (0.62, 0.45, 0.28)]),
+            rng.choice(["noise", "wood"]),
+            int(rng.integers(1 << 30)),
+        )
+    )
     water = palette.glass(b, rng, "water")
     chrome = palette.metal(b, rng, "chrome")
     s = rng.uniform(1.6, 1.9)  # metres per real metre: PartNet's normalised size
@@ -475,57 +681,140 @@ def toilet(seed: int) -> ObjectBuilder:
     zr = z0 + h_rim
     if rng.random() < 0.65:  # pedestal: a narrow foot under the bowl
         pw = rng.uniform(0.45, 0.6)
-        outside = [(pw + 0.12, 0), (pw + 0.1, 0.04 * s), (pw, 0.12 * s), (pw + 0.05, 0.55 * h_rim),
-                   (0.85, 0.85 * h_rim)]
+        outside = [
+            (pw + 0.12, 0),
+            (pw + 0.1, 0.04 * s),
+            (pw, 0.12 * s),
+            (pw + 0.05, 0.55 * h_rim),
+            (0.85, 0.85 * h_rim),
+        ]
     else:  # skirted: the bowl's sides run down to the floor
         pw = rng.uniform(0.8, 0.9)
         outside = [(pw, 0), (pw + 0.02, 0.5 * h_rim), (0.95, 0.85 * h_rim)]
-    prof = [(0, 0)] + outside + [(1.0, h_rim), (0.8, h_rim), (0.6, 0.7 * h_rim), (0.35, 0.5 * h_rim),
-                                 (0, 0.5 * h_rim)]
+    prof = (
+        [(0, 0)]
+        + outside
+        + [(1.0, h_rim), (0.8, h_rim), (0.6, 0.7 * h_rim), (0.35, 0.5 * h_rim), (0, 0.5 * h_rim)]
+    )
     b.lathe("body", (xb, 0, z0), prof, ceramic, 32, scale=(ax, ay))
-    b.lathe("body", (xb + 0.05 * ax, 0, z0 + 0.58 * h_rim), [(0, 0), (0.45, 0), (0.45, 0.004), (0, 0.004)], water,
-            24, scale=(ax, ay))
+    b.lathe(
+        "body",
+        (xb + 0.05 * ax, 0, z0 + 0.58 * h_rim),
+        [(0, 0), (0.45, 0), (0.45, 0.004), (0, 0.004)],
+        water,
+        24,
+        scale=(ax, ay),
+    )
     # Deck from the back of the bowl to the tank, which carries the hinges.
     sx, sy = ax * 1.02, ay * 1.04  # seat / lid ellipse
     x_h = xb + sx + rng.uniform(0.02, 0.05)  # seat hinge line, just behind the seat ring
     x_t0 = x_h + ts + GAP + tl + rng.uniform(0.05, 0.09)
-    b.box("body", ((xb + ax * 0.5 + x_t0 + 0.01) / 2, 0, z0 + 0.5 * h_rim + 0.25 * h_rim),
-          (x_t0 + 0.01 - xb - ax * 0.5, ay * 1.1, 0.5 * h_rim), ceramic)
-    b.box("body", ((xb + ax * 0.75 + x_t0) / 2, 0, zr - 0.03), (x_t0 - xb - ax * 0.75, ay * 0.9, 0.06), ceramic)
+    b.box(
+        "body",
+        ((xb + ax * 0.5 + x_t0 + 0.01) / 2, 0, z0 + 0.5 * h_rim + 0.25 * h_rim),
+        (x_t0 + 0.01 - xb - ax * 0.5, ay * 1.1, 0.5 * h_rim),
+        ceramic,
+    )
+    b.box(
+        "body", ((xb + ax * 0.75 + x_t0) / 2, 0, zr - 0.03), (x_t0 - xb - ax * 0.75, ay * 0.9, 0.06), ceramic
+    )
     tank_z0 = zr - 0.12 * s
     corner = rng.uniform(0.0, 0.5) * tank_d
-    b.prism("body", (x_t0 + tank_d / 2, 0, (tank_z0 + z0 + total_h - 0.03) / 2), rounded_rect(tank_d, tank_w, corner),
-            z0 + total_h - 0.03 - tank_z0, ceramic)
-    b.prism("body", (x_t0 + tank_d / 2, 0, z0 + total_h - 0.015), rounded_rect(tank_d + 0.03, tank_w + 0.03, corner),
-            0.03, ceramic)
+    b.prism(
+        "body",
+        (x_t0 + tank_d / 2, 0, (tank_z0 + z0 + total_h - 0.03) / 2),
+        rounded_rect(tank_d, tank_w, corner),
+        z0 + total_h - 0.03 - tank_z0,
+        ceramic,
+    )
+    b.prism(
+        "body",
+        (x_t0 + tank_d / 2, 0, z0 + total_h - 0.015),
+        rounded_rect(tank_d + 0.03, tank_w + 0.03, corner),
+        0.03,
+        ceramic,
+    )
     for yy in (-(0.3 * sy + 0.05), 0.3 * sy + 0.05):  # hinge posts beside the seat and lid tabs
         b.cylinder("body", (x_h + ts / 2, yy, zr + 0.01), 0.02, 0.08, chrome, axis="y", segments=12)
     # Seat (elliptical ring) and lid (elliptical plate), hinged behind the bowl.
     zs = zr + GAP
     b.link("link_0", "seat")
     _ring(b, "link_0", (xb, 0, zs), 0.62, 1.0, ts, seat_mat, scale=(sx, sy))
-    b.box("link_0", ((xb + sx * 0.9 + x_h) / 2, 0, zs + ts / 2), (x_h - xb - sx * 0.9 + 0.01, sy * 0.5, ts), seat_mat)
+    b.box(
+        "link_0",
+        ((xb + sx * 0.9 + x_h) / 2, 0, zs + ts / 2),
+        (x_h - xb - sx * 0.9 + 0.01, sy * 0.5, ts),
+        seat_mat,
+    )
     zlid = zs + ts + GAP
     b.link("link_1", "lid")
-    b.lathe("link_1", (xb, 0, zlid), [(0, 0), (1.0, 0), (1.0, tl * 0.7), (0.9, tl), (0, tl)], seat_mat, 32,
-            scale=(sx, sy))
+    b.lathe(
+        "link_1",
+        (xb, 0, zlid),
+        [(0, 0), (1.0, 0), (1.0, tl * 0.7), (0.9, tl), (0, tl)],
+        seat_mat,
+        32,
+        scale=(sx, sy),
+    )
     x_hl = x_h + ts + GAP
-    b.box("link_1", ((xb + sx * 0.9 + x_hl) / 2, 0, zlid + tl / 2), (x_hl - xb - sx * 0.9, sy * 0.6, tl), seat_mat)
+    b.box(
+        "link_1",
+        ((xb + sx * 0.9 + x_hl) / 2, 0, zlid + tl / 2),
+        (x_hl - xb - sx * 0.9, sy * 0.6, tl),
+        seat_mat,
+    )
     room = x_t0 - (x_hl + tl)
     lid_up = math.pi / 2 + 0.8 * math.asin(min(1.0, room / (2 * sx)))
-    revolute(b, "body", "link_0", (x_h, 0, zs), (0, 1, 0), (xb, 0, zs), UP, lid_up - 0.03,
-             damping=float(rng.uniform(0.3, 1.0)))
-    revolute(b, "body", "link_1", (x_hl, 0, zlid), (0, 1, 0), (xb, 0, zlid), UP, lid_up,
-             damping=float(rng.uniform(0.3, 1.0)))
+    revolute(
+        b,
+        "body",
+        "link_0",
+        (x_h, 0, zs),
+        (0, 1, 0),
+        (xb, 0, zs),
+        UP,
+        lid_up - 0.03,
+        damping=float(rng.uniform(0.3, 1.0)),
+    )
+    revolute(
+        b,
+        "body",
+        "link_1",
+        (x_hl, 0, zlid),
+        (0, 1, 0),
+        (xb, 0, zlid),
+        UP,
+        lid_up,
+        damping=float(rng.uniform(0.3, 1.0)),
+    )
     ztank = z0 + total_h
     if rng.random() < 0.6:  # push button on the tank lid
-        push_button(b, "body", "link_2", (x_t0 + tank_d / 2, 0, ztank), (0.09, 0.16, 0.03), chrome,
-                    travel=rng.uniform(0.01, 0.02), outward=UP, damping=0.2, round=rng.random() < 0.5)
+        push_button(
+            b,
+            "body",
+            "link_2",
+            (x_t0 + tank_d / 2, 0, ztank),
+            (0.09, 0.16, 0.03),
+            chrome,
+            travel=rng.uniform(0.01, 0.02),
+            outward=UP,
+            damping=0.2,
+            round=rng.random() < 0.5,
+        )
     else:  # lever on the tank front, turning down
         b.link("link_2", "lever")
         yl = tank_w / 2 - 0.1
         b.cylinder("link_2", (x_t0 - 0.012, yl, ztank - 0.1), 0.035, 0.02, chrome, axis="x", segments=12)
         b.box("link_2", (x_t0 - 0.03, yl - 0.08, ztank - 0.1), (0.02, 0.16, 0.025), chrome)
-        revolute(b, "body", "link_2", (x_t0, yl, ztank - 0.1), (1, 0, 0), (x_t0, yl - 0.1, ztank - 0.1), DOWN,
-                 rng.uniform(0.4, 0.7), damping=0.2)
+        revolute(
+            b,
+            "body",
+            "link_2",
+            (x_t0, yl, ztank - 0.1),
+            (1, 0, 0),
+            (x_t0, yl - 0.1, ztank - 0.1),
+            DOWN,
+            rng.uniform(0.4, 0.7),
+            damping=0.2,
+        )
     return b

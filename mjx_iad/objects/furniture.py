@@ -18,7 +18,9 @@ UP = np.array([0.0, 0.0, 1.0])
 # ---------------------------------------------------------------------------------------------
 
 
-def _leg(b: ObjectBuilder, link: str, x: float, y: float, z0: float, z1: float, size: float, mat, kind: str) -> None:
+def _leg(
+    b: ObjectBuilder, link: str, x: float, y: float, z0: float, z1: float, size: float, mat, kind: str
+) -> None:
     if kind == "round":
         b.cylinder(link, (x, y, (z0 + z1) / 2), size / 2, z1 - z0, mat, segments=14)
     elif kind == "tapered":
@@ -72,19 +74,45 @@ def table(seed: int) -> ObjectBuilder:
             edges += [c - dwid / 2, c + dwid / 2]
         edges.append(yb)
         for k in range(0, len(edges), 2):
-            b.box("body", (xfa + at / 2, (edges[k] + edges[k + 1]) / 2, zt - ah / 2), (at, edges[k + 1] - edges[k], ah),
-                  body_mat)
+            b.box(
+                "body",
+                (xfa + at / 2, (edges[k] + edges[k + 1]) / 2, zt - ah / 2),
+                (at, edges[k + 1] - edges[k], ah),
+                body_mat,
+            )
         depth = (x1 - leg) - (xfa + at) - 0.03
         for k in range(nd):
             da, db = edges[2 * k + 1], edges[2 * k + 2]
             # Housing (runners and floor) under the top, then the drawer.
-            carcass(b, "body", (xfa + at, da, za), (x1 - leg, db, zt), 0.01, inner_mat, open_faces=("-x", "+z"))
-            drawer(b, "body", f"link_{n}", xfa, da + 0.01, db - 0.01, za + 0.01, zt, depth - 0.02, at,
-                   front_mat, inner_mat, handle_mat, travel=rng.uniform(0.6, 0.85) * depth, handle=handle,
-                   damping=float(rng.uniform(0.5, 1.5)))
+            carcass(
+                b, "body", (xfa + at, da, za), (x1 - leg, db, zt), 0.01, inner_mat, open_faces=("-x", "+z")
+            )
+            drawer(
+                b,
+                "body",
+                f"link_{n}",
+                xfa,
+                da + 0.01,
+                db - 0.01,
+                za + 0.01,
+                zt,
+                depth - 0.02,
+                at,
+                front_mat,
+                inner_mat,
+                handle_mat,
+                travel=rng.uniform(0.6, 0.85) * depth,
+                handle=handle,
+                damping=float(rng.uniform(0.5, 1.5)),
+            )
             n += 1
         if rng.random() < 0.4:  # lower shelf / stretchers
-            b.box("body", (0, 0, z0 + 0.12), (x1 - x0 - 2 * leg + 0.01, y1 - y0 - 2 * leg + 0.01, 0.02), body_mat)
+            b.box(
+                "body",
+                (0, 0, z0 + 0.12),
+                (x1 - x0 - 2 * leg + 0.01, y1 - y0 - 2 * leg + 0.01, 0.02),
+                body_mat,
+            )
         return b
     # Desk: pedestal cabinet(s) of drawers and a door, legs or a side panel at the other end.
     pw = rng.uniform(0.35, 0.5)
@@ -97,28 +125,73 @@ def table(seed: int) -> ObjectBuilder:
         carcass(b, "body", (x0, ya, z0), (x1, yb, zt), pt, body_mat, open_faces=("-x",))
         kinds = rng.choice(["drawers", "door_drawer", "door"], p=[0.5, 0.35, 0.15])
         if kinds == "door":
-            door(b, "body", f"link_{n}", (x0 - ft, ya, z0), (x0, yb, zt), "right" if s < 0 else "left", front_mat,
-                 handle_mat, max_angle=rng.uniform(1.4, 2.0), handle=handle, damping=float(rng.uniform(0.5, 1.5)))
+            door(
+                b,
+                "body",
+                f"link_{n}",
+                (x0 - ft, ya, z0),
+                (x0, yb, zt),
+                "right" if s < 0 else "left",
+                front_mat,
+                handle_mat,
+                max_angle=rng.uniform(1.4, 2.0),
+                handle=handle,
+                damping=float(rng.uniform(0.5, 1.5)),
+            )
             n += 1
             continue
         nd = int(rng.integers(2, 4)) if kinds == "drawers" else 1
         z_split = z0 + pt + (zt - z0 - 2 * pt) * (0.0 if kinds == "drawers" else rng.uniform(0.55, 0.7))
         rows = np.linspace(z_split, zt - pt, nd + 1)
         for r in rows[1:-1]:
-            b.box("body", ((x0 + x1) / 2 + pt / 2, (ya + yb) / 2, r), (x1 - x0 - pt, yb - ya - 2 * pt, pt), body_mat)
+            b.box(
+                "body",
+                ((x0 + x1) / 2 + pt / 2, (ya + yb) / 2, r),
+                (x1 - x0 - pt, yb - ya - 2 * pt, pt),
+                body_mat,
+            )
         if kinds == "door_drawer":
-            b.box("body", ((x0 + x1) / 2 + pt / 2, (ya + yb) / 2, z_split), (x1 - x0 - pt, yb - ya - 2 * pt, pt),
-                  body_mat)
-            door(b, "body", f"link_{n}", (x0 - ft, ya, z0), (x0, yb, z_split - pt / 2), "right" if s < 0 else "left",
-                 front_mat, handle_mat, max_angle=rng.uniform(1.4, 2.0), handle=handle,
-                 damping=float(rng.uniform(0.5, 1.5)))
+            b.box(
+                "body",
+                ((x0 + x1) / 2 + pt / 2, (ya + yb) / 2, z_split),
+                (x1 - x0 - pt, yb - ya - 2 * pt, pt),
+                body_mat,
+            )
+            door(
+                b,
+                "body",
+                f"link_{n}",
+                (x0 - ft, ya, z0),
+                (x0, yb, z_split - pt / 2),
+                "right" if s < 0 else "left",
+                front_mat,
+                handle_mat,
+                max_angle=rng.uniform(1.4, 2.0),
+                handle=handle,
+                damping=float(rng.uniform(0.5, 1.5)),
+            )
             n += 1
         for k in range(nd):
             za = rows[k] + (pt / 2 if k > 0 or kinds == "door_drawer" else 0.0)
             zb = rows[k + 1] - (pt / 2 if k < nd - 1 else 0.0)
-            drawer(b, "body", f"link_{n}", x0, ya + pt, yb - pt, za, zb, (x1 - x0) - 2 * pt - 0.03, ft, front_mat,
-                   inner_mat, handle_mat, travel=rng.uniform(0.6, 0.85) * (x1 - x0 - 2 * pt), handle=handle,
-                   damping=float(rng.uniform(0.5, 1.5)))
+            drawer(
+                b,
+                "body",
+                f"link_{n}",
+                x0,
+                ya + pt,
+                yb - pt,
+                za,
+                zb,
+                (x1 - x0) - 2 * pt - 0.03,
+                ft,
+                front_mat,
+                inner_mat,
+                handle_mat,
+                travel=rng.uniform(0.6, 0.85) * (x1 - x0 - 2 * pt),
+                handle=handle,
+                damping=float(rng.uniform(0.5, 1.5)),
+            )
             n += 1
     if style == "desk1":  # the other end: two legs or a panel
         yo = y0 if sides[0] > 0 else y1
@@ -149,8 +222,9 @@ def folding_chair(seed: int) -> ObjectBuilder:
     frame = palette.metal(b, rng, "frame") if rng.random() < 0.7 else palette.wood(b, rng, "frame")
     r = rng.random()
     if r < 0.4:
-        seat_mat = b.material("seat", palette.color(rng, palette.PLASTICS + palette.PAINTS), "noise",
-                              int(rng.integers(1 << 30)))
+        seat_mat = b.material(
+            "seat", palette.color(rng, palette.PLASTICS + palette.PAINTS), "noise", int(rng.integers(1 << 30))
+        )
     elif r < 0.7:
         seat_mat = palette.wood(b, rng, "seat")
     else:
@@ -189,17 +263,42 @@ def folding_chair(seed: int) -> ObjectBuilder:
     x_back = post_x(zs) - tube - GAP - 0.01
     x_front = x_back - sd
     b.link("link_0", "seat")
-    b.prism("link_0", ((x_front + x_back) / 2, 0, zs - st / 2), rounded_rect(sd, sw, rng.uniform(0.03, 0.12)), st,
-            seat_mat)
+    b.prism(
+        "link_0",
+        ((x_front + x_back) / 2, 0, zs - st / 2),
+        rounded_rect(sd, sw, rng.uniform(0.03, 0.12)),
+        st,
+        seat_mat,
+    )
     for s in (-1, 1):  # side rails under the seat, reaching back to the pivots
-        b.box("link_0", ((x_front + x_back) / 2 + 0.02, s * (sw / 2 - tube), zs - st - tube),
-              (sd - 0.04, tube * 1.5, tube * 1.5), frame)
+        b.box(
+            "link_0",
+            ((x_front + x_back) / 2 + 0.02, s * (sw / 2 - tube), zs - st - tube),
+            (sd - 0.04, tube * 1.5, tube * 1.5),
+            frame,
+        )
     pivot_seat = np.array([x_back, 0.0, zs - st - tube])
     for s in (-1, 1):
-        b.cylinder("link_0", (x_back, s * (sw / 2 - tube), pivot_seat[2]), tube * 1.2, tube * 2, frame, axis="y",
-                   segments=10)
-    revolute(b, "body", "link_0", pivot_seat, (0, 1, 0), ((x_front + x_back) / 2, 0, zs), UP,
-             rng.uniform(1.2, 1.4), damping=float(rng.uniform(0.3, 1.0)))
+        b.cylinder(
+            "link_0",
+            (x_back, s * (sw / 2 - tube), pivot_seat[2]),
+            tube * 1.2,
+            tube * 2,
+            frame,
+            axis="y",
+            segments=10,
+        )
+    revolute(
+        b,
+        "body",
+        "link_0",
+        pivot_seat,
+        (0, 1, 0),
+        ((x_front + x_back) / 2, 0, zs),
+        UP,
+        rng.uniform(1.2, 1.4),
+        damping=float(rng.uniform(0.3, 1.0)),
+    )
     # Front legs: a U frame pivoting on the rear posts just under the seat, feet at the front.
     zp = zs - st - rng.uniform(0.1, 0.18)
     xp = post_x(zp)
@@ -209,7 +308,9 @@ def folding_chair(seed: int) -> ObjectBuilder:
     for s in (-1, 1):
         b.tube("link_1", [(xp - tube - GAP, s * yl, zp), (xf, s * yl, z0 + 0.02)], tube, frame, segments=10)
         b.cylinder("link_1", (xf, s * yl, z0 + 0.02), tube * 1.3, 0.04, feet, segments=10)
-        b.cylinder("link_1", (xp, s * (yl + 0.75 * tube), zp), tube * 1.1, tube * 0.5, frame, axis="y", segments=10)
+        b.cylinder(
+            "link_1", (xp, s * (yl + 0.75 * tube), zp), tube * 1.1, tube * 0.5, frame, axis="y", segments=10
+        )
     # Crossbar under the front of the seat (the seat rests on it), on two struts from the leg tubes.
     xp0 = xp - tube - GAP
     zr = zs - st - 2.75 * tube - GAP
@@ -219,6 +320,15 @@ def folding_chair(seed: int) -> ObjectBuilder:
     for s in (-1, 1):
         b.tube("link_1", [(xcb, s * yl, z_leg), (xcb, s * yl, zr)], tube * 0.8, frame, segments=8)
     b.tube("link_1", [(xf + 0.02, -yl, z0 + 0.15), (xf + 0.02, yl, z0 + 0.15)], tube * 0.8, frame, segments=8)
-    revolute(b, "body", "link_1", (xp, 0, zp), (0, 1, 0), (xf, 0, z0), (1, 0, 0), rng.uniform(0.3, 0.5),
-             damping=float(rng.uniform(0.3, 1.0)))
+    revolute(
+        b,
+        "body",
+        "link_1",
+        (xp, 0, zp),
+        (0, 1, 0),
+        (xf, 0, z0),
+        (1, 0, 0),
+        rng.uniform(0.3, 0.5),
+        damping=float(rng.uniform(0.3, 1.0)),
+    )
     return b

@@ -13,13 +13,20 @@ from mjx_iad.objects.parts import FRONT, GAP, hinge_barrels, lever_handle, panel
 BACK = -FRONT
 
 
-def _sash(b: ObjectBuilder, link: str, lo, hi, border: float, frame_mat, glass, rng, muntins: tuple[int, int]) -> None:
+def _sash(
+    b: ObjectBuilder, link: str, lo, hi, border: float, frame_mat, glass, rng, muntins: tuple[int, int]
+) -> None:
     """A window sash: a frame of four bars, a glass pane in the middle of its depth, optional glazing bars."""
     lo, hi = np.asarray(lo, float), np.asarray(hi, float)
     panel_frame(b, link, lo, hi, 0, border, frame_mat)
     xc = (lo[0] + hi[0]) / 2
     ilo, ihi = lo + border, hi - border
-    b.box(link, (xc, (ilo[1] + ihi[1]) / 2, (ilo[2] + ihi[2]) / 2), (0.008, ihi[1] - ilo[1], ihi[2] - ilo[2]), glass)
+    b.box(
+        link,
+        (xc, (ilo[1] + ihi[1]) / 2, (ilo[2] + ihi[2]) / 2),
+        (0.008, ihi[1] - ilo[1], ihi[2] - ilo[2]),
+        glass,
+    )
     ny, nz = muntins
     bar = border * 0.35
     for k in range(1, ny + 1):
@@ -33,8 +40,12 @@ def _sash(b: ObjectBuilder, link: str, lo, hi, border: float, frame_mat, glass, 
 def _window_handle(b: ObjectBuilder, link: str, at, mat, along=(0.0, 0.0, -1.0)) -> None:
     at = np.asarray(at, float)
     b.box(link, at + np.array([-0.006, 0, 0]), (0.012, 0.035, 0.07), mat)
-    b.box(link, at + np.array([-0.025, 0, 0]) + np.asarray(along) * 0.05, (0.018, 0.02, 0.1) if along[2] else
-          (0.018, 0.1, 0.02), mat)
+    b.box(
+        link,
+        at + np.array([-0.025, 0, 0]) + np.asarray(along) * 0.05,
+        (0.018, 0.02, 0.1) if along[2] else (0.018, 0.1, 0.02),
+        mat,
+    )
 
 
 def window(seed: int) -> ObjectBuilder:
@@ -45,13 +56,27 @@ def window(seed: int) -> ObjectBuilder:
     if rng.random() < 0.5:
         frame_mat = palette.wood(b, rng, "frame")
     else:
-        frame_mat = b.material("frame", palette.color(rng, [(0.95, 0.95, 0.94), (0.85, 0.85, 0.82), (0.30, 0.30, 0.32),
-                                                            (0.55, 0.56, 0.58), (0.35, 0.45, 0.40)]),
-                               rng.choice(["noise", "metal"]), int(rng.integers(1 << 30)))
+        frame_mat = b.material(
+            "frame",
+            palette.color(
+                rng,
+                [
+                    (0.95, 0.95, 0.94),
+                    (0.85, 0.85, 0.82),
+                    (0.30, 0.30, 0.32),
+                    (0.55, 0.56, 0.58),
+                    (0.35, 0.45, 0.40),
+                ],
+            ),
+            rng.choice(["noise", "metal"]),
+            int(rng.integers(1 << 30)),
+        )
     sash_mat = frame_mat if rng.random() < 0.7 else palette.paint(b, rng, "sash")
     glass = palette.glass(b, rng, "glass")
     handle = palette.metal(b, rng, "handle")
-    style = rng.choice(["casement", "awning", "hopper", "sliding", "double_hung"], p=[0.3, 0.15, 0.1, 0.25, 0.2])
+    style = rng.choice(
+        ["casement", "awning", "hopper", "sliding", "double_hung"], p=[0.3, 0.15, 0.1, 0.25, 0.2]
+    )
     w = rng.uniform(1.0, 1.8)
     h = rng.uniform(1.0, 1.8)
     if style == "double_hung":
@@ -70,7 +95,9 @@ def window(seed: int) -> ObjectBuilder:
     damping = float(rng.uniform(0.2, 1.0))
     if style == "casement":
         two = w > 1.2 and rng.random() < 0.7
-        spans = [(oy0, 0.0, "left"), (0.0, oy1, "right")] if two else [(oy0, oy1, rng.choice(["left", "right"]))]
+        spans = (
+            [(oy0, 0.0, "left"), (0.0, oy1, "right")] if two else [(oy0, oy1, rng.choice(["left", "right"]))]
+        )
         for k, (ya, yb, hinge) in enumerate(spans):
             name = f"link_{k}"
             b.link(name, "rotation_window")
@@ -82,8 +109,17 @@ def window(seed: int) -> ObjectBuilder:
             _window_handle(b, name, (xf, y_free, (oz0 + oz1) / 2), handle)
             hinge_barrels(b, "body", (xf - 0.012, y_hinge, 0), (0, 0, 1), oz1 - oz0, 0.012, handle, count=2)
             anchor = (xf, y_hinge, 0.0)
-            revolute(b, "body", name, anchor, (0, 0, 1), (lo + hi) / 2, FRONT, rng.uniform(1.2, 1.7),
-                     damping=damping)
+            revolute(
+                b,
+                "body",
+                name,
+                anchor,
+                (0, 0, 1),
+                (lo + hi) / 2,
+                FRONT,
+                rng.uniform(1.2, 1.7),
+                damping=damping,
+            )
     elif style in ("awning", "hopper"):
         b.link("link_0", "rotation_window")
         if style == "awning":  # top hinge, bottom swings out (-x)
@@ -106,21 +142,47 @@ def window(seed: int) -> ObjectBuilder:
         fixed_left = rng.random() < 0.5
         xb = fd / 2 - sd - 0.005
         fa, fb_ = (oy0, oy0 + sw) if fixed_left else (oy1 - sw, oy1)
-        _sash(b, "body", (xb, fa + GAP, oz0 + GAP), (xb + sd, fb_ - GAP, oz1 - GAP), sb, sash_mat, glass, rng,
-              (0, grid[1]))
+        _sash(
+            b,
+            "body",
+            (xb, fa + GAP, oz0 + GAP),
+            (xb + sd, fb_ - GAP, oz1 - GAP),
+            sb,
+            sash_mat,
+            glass,
+            rng,
+            (0, grid[1]),
+        )
         ma, mb = (oy1 - sw, oy1) if fixed_left else (oy0, oy0 + sw)
         b.link("link_0", "translation_window")
         xs = xb - sd - 0.006
-        _sash(b, "link_0", (xs, ma + GAP, oz0 + GAP), (xs + sd, mb - GAP, oz1 - GAP), sb, sash_mat, glass, rng,
-              (0, grid[1]))
+        _sash(
+            b,
+            "link_0",
+            (xs, ma + GAP, oz0 + GAP),
+            (xs + sd, mb - GAP, oz1 - GAP),
+            sb,
+            sash_mat,
+            glass,
+            rng,
+            (0, grid[1]),
+        )
         for z in (oz0 + 0.004, oz1 - 0.004):  # tracks
             b.box("body", ((xf + fd / 2) / 2, 0, z), (fd * 0.8, oy1 - oy0, 0.008), handle)
         y_grip = ma + sb / 2 if fixed_left else mb - sb / 2
         b.box("link_0", (xs - 0.01, y_grip, (oz0 + oz1) / 2), (0.02, 0.025, 0.15), handle)
         direction = (0, -1, 0) if fixed_left else (0, 1, 0)
         travel = rng.uniform(0.75, 0.95) * (oy1 - oy0 - sw)
-        b.joint("prismatic", "body", "link_0", anchor=(xs, y_grip, (oz0 + oz1) / 2), axis=direction, lower=0.0,
-                upper=travel, damping=damping)
+        b.joint(
+            "prismatic",
+            "body",
+            "link_0",
+            anchor=(xs, y_grip, (oz0 + oz1) / 2),
+            axis=direction,
+            lower=0.0,
+            upper=travel,
+            damping=damping,
+        )
     else:  # double-hung: upper sash at the back (fixed or sliding down), lower sash in front slides up
         sh = (oz1 - oz0) / 2 + sb / 2
         xb = fd / 2 - sd - 0.005
@@ -128,20 +190,54 @@ def window(seed: int) -> ObjectBuilder:
         upper_link = "link_1" if upper_moves else "body"
         if upper_moves:
             b.link("link_1", "translation_window")
-        _sash(b, upper_link, (xb, oy0 + GAP, oz1 - sh + GAP), (xb + sd, oy1 - GAP, oz1 - GAP), sb, sash_mat, glass,
-              rng, (grid[0], 0))
+        _sash(
+            b,
+            upper_link,
+            (xb, oy0 + GAP, oz1 - sh + GAP),
+            (xb + sd, oy1 - GAP, oz1 - GAP),
+            sb,
+            sash_mat,
+            glass,
+            rng,
+            (grid[0], 0),
+        )
         b.link("link_0", "translation_window")
         xs = xb - sd - 0.006
-        _sash(b, "link_0", (xs, oy0 + GAP, oz0 + GAP), (xs + sd, oy1 - GAP, oz0 + sh - GAP), sb, sash_mat, glass,
-              rng, (grid[0], 0))
+        _sash(
+            b,
+            "link_0",
+            (xs, oy0 + GAP, oz0 + GAP),
+            (xs + sd, oy1 - GAP, oz0 + sh - GAP),
+            sb,
+            sash_mat,
+            glass,
+            rng,
+            (grid[0], 0),
+        )
         for y in (oy0 + 0.2 * (oy1 - oy0), oy1 - 0.2 * (oy1 - oy0)):  # lift handles
             b.box("link_0", (xs - 0.012, y, oz0 + sb / 2), (0.024, 0.08, 0.02), handle)
         travel = rng.uniform(0.75, 0.95) * (oz1 - oz0 - sh)
-        b.joint("prismatic", "body", "link_0", anchor=(xs, 0, oz0 + sh / 2), axis=(0, 0, 1), lower=0.0, upper=travel,
-                damping=damping)
+        b.joint(
+            "prismatic",
+            "body",
+            "link_0",
+            anchor=(xs, 0, oz0 + sh / 2),
+            axis=(0, 0, 1),
+            lower=0.0,
+            upper=travel,
+            damping=damping,
+        )
         if upper_moves:
-            b.joint("prismatic", "body", "link_1", anchor=(xb, 0, oz1 - sh / 2), axis=(0, 0, -1), lower=0.0,
-                    upper=rng.uniform(0.75, 0.95) * (oz1 - oz0 - sh), damping=damping)
+            b.joint(
+                "prismatic",
+                "body",
+                "link_1",
+                anchor=(xb, 0, oz1 - sh / 2),
+                axis=(0, 0, -1),
+                lower=0.0,
+                upper=rng.uniform(0.75, 0.95) * (oz1 - oz0 - sh),
+                damping=damping,
+            )
     return b
 
 
@@ -159,8 +255,12 @@ def _leaf(b: ObjectBuilder, link: str, lo, hi, mat, trim, glass, rng, style: str
     if style == "flush":
         return
     if style == "glass":
-        b.box(link, ((lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, lo[2] + 0.62 * hl),
-              (hi[0] - lo[0] + 0.004, wl - 2 * m, 0.55 * hl), glass)
+        b.box(
+            link,
+            ((lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, lo[2] + 0.62 * hl),
+            (hi[0] - lo[0] + 0.004, wl - 2 * m, 0.55 * hl),
+            glass,
+        )
         return
     cols = 1 if wl < 0.7 or rng.random() < 0.4 else 2
     rows = int(rng.integers(2, 4))
@@ -180,10 +280,17 @@ def door_object(seed: int) -> ObjectBuilder:
     rng = np.random.default_rng(seed)
     b = ObjectBuilder(f"{seed:05d}", "Door")
     leaf_mat = palette.wood(b, rng, "leaf") if rng.random() < 0.6 else palette.paint(b, rng, "leaf")
-    frame_mat = palette.wood(b, rng, "frame") if rng.random() < 0.5 else palette.paint(
-        b, rng, "frame", options=palette.PAINTS[:4])
-    trim = b.material("trim", np.clip(np.asarray(leaf_mat.rgb) * rng.uniform(0.8, 1.15), 0, 1), leaf_mat.texture,
-                      leaf_mat.seed + 7)
+    frame_mat = (
+        palette.wood(b, rng, "frame")
+        if rng.random() < 0.5
+        else palette.paint(b, rng, "frame", options=palette.PAINTS[:4])
+    )
+    trim = b.material(
+        "trim",
+        np.clip(np.asarray(leaf_mat.rgb) * rng.uniform(0.8, 1.15), 0, 1),
+        leaf_mat.texture,
+        leaf_mat.seed + 7,
+    )
     glass = palette.glass(b, rng, "glass")
     metal = palette.metal(b, rng, "hardware")
     double = rng.random() < 0.3
@@ -225,29 +332,62 @@ def door_object(seed: int) -> ObjectBuilder:
         _leaf(b, name, lo, hi, leaf_mat, trim, glass, rng, style)
         y_hinge = ya if hinge == "left" else yb
         sgn = 1 if hinge == "left" else -1  # from the hinge towards the free edge
-        hinge_barrels(b, "body", (xl - 0.01, y_hinge - sgn * GAP / 2, (oz0 + oz1) / 2), (0, 0, 1), h, 0.012, metal,
-                      count=3)
+        hinge_barrels(
+            b,
+            "body",
+            (xl - 0.01, y_hinge - sgn * GAP / 2, (oz0 + oz1) / 2),
+            (0, 0, 1),
+            h,
+            0.012,
+            metal,
+            count=3,
+        )
         y_free = (yb - 0.07) if hinge == "left" else (ya + 0.07)
         zh = oz0 + rng.uniform(0.45, 0.5) * h
         lever_dir = (0.0, -sgn, 0.0)  # levers point back towards the hinge
-        revolute(b, "body", name, (xl, y_hinge, zh), (0, 0, 1), (lo + hi) / 2, FRONT, rng.uniform(1.4, 1.9),
-                 damping=float(rng.uniform(1.0, 3.0)))
+        revolute(
+            b,
+            "body",
+            name,
+            (xl, y_hinge, zh),
+            (0, 0, 1),
+            (lo + hi) / 2,
+            FRONT,
+            rng.uniform(1.4, 1.9),
+            damping=float(rng.uniform(1.0, 3.0)),
+        )
         n += 1
         if turning and not knob and (not double or hinge == "left"):
             hname = f"link_{n}"
             b.link(hname, "handle")
             lever_handle(b, hname, (xl, y_free, zh), 0.13, metal, outward=FRONT, along=lever_dir)
             lever_handle(b, hname, (xl + lt, y_free, zh), 0.13, metal, outward=BACK, along=lever_dir)
-            revolute(b, name, hname, (xl, y_free, zh), (1, 0, 0), (xl, y_free - sgn * 0.1, zh), (0, 0, -1),
-                     rng.uniform(0.5, 0.8), damping=0.1)
+            revolute(
+                b,
+                name,
+                hname,
+                (xl, y_free, zh),
+                (1, 0, 0),
+                (xl, y_free - sgn * 0.1, zh),
+                (0, 0, -1),
+                rng.uniform(0.5, 0.8),
+                damping=0.1,
+            )
             n += 1
         elif knob:
             for x, out in ((xl, FRONT), (xl + lt, BACK)):
                 o = np.asarray(out)
-                b.cylinder(name, np.array([x, y_free, zh]) + o * 0.006, 0.035, 0.012, metal, axis=out, segments=16)
-                b.lathe(name, np.array([x, y_free, zh]), [(0, 0), (0.015, 0), (0.012, 0.04), (0.03, 0.055),
-                                                          (0.03, 0.07), (0, 0.075)], metal, 16,
-                        rot=np.array([[0, 0, o[0]], [0, 1, 0], [-o[0], 0, 0]]))
+                b.cylinder(
+                    name, np.array([x, y_free, zh]) + o * 0.006, 0.035, 0.012, metal, axis=out, segments=16
+                )
+                b.lathe(
+                    name,
+                    np.array([x, y_free, zh]),
+                    [(0, 0), (0.015, 0), (0.012, 0.04), (0.03, 0.055), (0.03, 0.07), (0, 0.075)],
+                    metal,
+                    16,
+                    rot=np.array([[0, 0, o[0]], [0, 1, 0], [-o[0], 0, 0]]),
+                )
         else:
             lever_handle(b, name, (xl, y_free, zh), 0.13, metal, outward=FRONT, along=lever_dir)
             lever_handle(b, name, (xl + lt, y_free, zh), 0.13, metal, outward=BACK, along=lever_dir)

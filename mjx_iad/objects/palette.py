@@ -7,11 +7,25 @@ import numpy as np
 from mjx_iad.objects.builder import MaterialSpec, ObjectBuilder
 
 WOODS = [(0.62, 0.45, 0.28), (0.45, 0.30, 0.18), (0.78, 0.62, 0.42), (0.35, 0.22, 0.14), (0.70, 0.55, 0.38)]
-PAINTS = [(0.92, 0.92, 0.90), (0.80, 0.82, 0.85), (0.30, 0.33, 0.38), (0.55, 0.65, 0.72), (0.72, 0.30, 0.25),
-          (0.35, 0.50, 0.38), (0.85, 0.78, 0.60), (0.15, 0.15, 0.17)]
+PAINTS = [
+    (0.92, 0.92, 0.90),
+    (0.80, 0.82, 0.85),
+    (0.30, 0.33, 0.38),
+    (0.55, 0.65, 0.72),
+    (0.72, 0.30, 0.25),
+    (0.35, 0.50, 0.38),
+    (0.85, 0.78, 0.60),
+    (0.15, 0.15, 0.17),
+]
 METALS = [(0.75, 0.75, 0.78), (0.55, 0.56, 0.58), (0.82, 0.72, 0.45), (0.25, 0.25, 0.27)]
-PLASTICS = [(0.95, 0.95, 0.95), (0.12, 0.12, 0.13), (0.85, 0.20, 0.20), (0.20, 0.40, 0.80), (0.30, 0.70, 0.45),
-            (0.95, 0.75, 0.20)]
+PLASTICS = [
+    (0.95, 0.95, 0.95),
+    (0.12, 0.12, 0.13),
+    (0.85, 0.20, 0.20),
+    (0.20, 0.40, 0.80),
+    (0.30, 0.70, 0.45),
+    (0.95, 0.75, 0.20),
+]
 
 
 def _pick(rng: np.random.Generator, options) -> tuple[float, float, float]:
@@ -26,7 +40,9 @@ def furniture(b: ObjectBuilder, rng: np.random.Generator) -> tuple[MaterialSpec,
         body = b.material("body", _pick(rng, WOODS), "wood", seed)
     else:
         body = b.material("body", _pick(rng, PAINTS), "noise", seed)
-    front = b.material("front", _pick(rng, WOODS + PAINTS), rng.choice(["wood", "noise", "speckle"]), seed + 1)
+    front = b.material(
+        "front", _pick(rng, WOODS + PAINTS), rng.choice(["wood", "noise", "speckle"]), seed + 1
+    )
     inner = b.material("inner", _pick(rng, PAINTS), "speckle", seed + 2)
     handle = b.material("handle", _pick(rng, METALS), "metal", seed + 3)
     return body, front, inner, handle
@@ -36,18 +52,24 @@ def appliance(b: ObjectBuilder, rng: np.random.Generator) -> tuple[MaterialSpec,
     """(shell, front, inner, trim) materials: metal or enamel shells, dark glass/plastic trims."""
     seed = int(rng.integers(1 << 30))
     shell = b.material("shell", _pick(rng, METALS + PAINTS[:3]), rng.choice(["metal", "noise"]), seed)
-    front = b.material("front", _pick(rng, METALS + PAINTS), rng.choice(["metal", "noise", "speckle"]), seed + 1)
+    front = b.material(
+        "front", _pick(rng, METALS + PAINTS), rng.choice(["metal", "noise", "speckle"]), seed + 1
+    )
     inner = b.material("inner", _pick(rng, PAINTS), "speckle", seed + 2)
     trim = b.material("trim", _pick(rng, PLASTICS[:2] + METALS[3:]), "noise", seed + 3)
     return shell, front, inner, trim
 
 
 def plastic(b: ObjectBuilder, rng: np.random.Generator, name: str = "plastic") -> MaterialSpec:
-    return b.material(name, _pick(rng, PLASTICS), rng.choice(["noise", "speckle"]), int(rng.integers(1 << 30)))
+    return b.material(
+        name, _pick(rng, PLASTICS), rng.choice(["noise", "speckle"]), int(rng.integers(1 << 30))
+    )
 
 
 def metal(b: ObjectBuilder, rng: np.random.Generator, name: str = "metal", options=None) -> MaterialSpec:
-    return b.material(name, _pick(rng, METALS if options is None else options), "metal", int(rng.integers(1 << 30)))
+    return b.material(
+        name, _pick(rng, METALS if options is None else options), "metal", int(rng.integers(1 << 30))
+    )
 
 
 # -- more families (additions) -----------------------------------------------------------------
@@ -71,8 +93,9 @@ def wood(b: ObjectBuilder, rng: np.random.Generator, name: str = "wood") -> Mate
 
 
 def paint(b: ObjectBuilder, rng: np.random.Generator, name: str = "paint", options=None) -> MaterialSpec:
-    return b.material(name, _pick(rng, PAINTS if options is None else options), rng.choice(["noise", "speckle"]),
-                      _seed(rng))
+    return b.material(
+        name, _pick(rng, PAINTS if options is None else options), rng.choice(["noise", "speckle"]), _seed(rng)
+    )
 
 
 def glass(b: ObjectBuilder, rng: np.random.Generator, name: str = "glass") -> MaterialSpec:

@@ -12,10 +12,31 @@ from mjx_iad.objects.furniture import folding_chair, table
 from mjx_iad.objects.openings import door_object, window
 from mjx_iad.objects.storage import storage_furniture
 
-TRAIN_CATEGORIES = ("StorageFurniture", "Window", "TrashCan", "Laptop", "Refrigerator", "Toilet", "Kettle",
-                    "Stapler", "FoldingChair", "Switch", "Microwave")
-TEST_CATEGORIES = ("Table", "Dishwasher", "Safe", "Door", "KitchenPot", "Oven", "WashingMachine", "Box", "Bucket",
-                   "Phone")
+TRAIN_CATEGORIES = (
+    "StorageFurniture",
+    "Window",
+    "TrashCan",
+    "Laptop",
+    "Refrigerator",
+    "Toilet",
+    "Kettle",
+    "Stapler",
+    "FoldingChair",
+    "Switch",
+    "Microwave",
+)
+TEST_CATEGORIES = (
+    "Table",
+    "Dishwasher",
+    "Safe",
+    "Door",
+    "KitchenPot",
+    "Oven",
+    "WashingMachine",
+    "Box",
+    "Bucket",
+    "Phone",
+)
 
 GENERATORS: dict[str, Callable[[int], ObjectBuilder]] = {
     "StorageFurniture": storage_furniture,

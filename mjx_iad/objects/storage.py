@@ -37,10 +37,33 @@ def two_link_cabinet() -> ObjectBuilder:
     b.link("link_2", "furniture_body")
     carcass(b, "link_2", (x0, y0, z0), (x1, y1, z1), t, wood)
     b.box("link_2", ((x0 + x1) / 2 + t / 2, 0, zdiv), (d - t, w - 2 * t, t), wood)  # divider
-    drawer(b, "link_2", "link_0", x0, y0 + t, y1 - t, zdiv + t / 2, z1 - t, d - 2 * t - 0.03, t,
-           front, inner, metal, travel=p["drawer_travel"])
-    door(b, "link_2", "link_1", (x0 - t, y0, z0), (x0, y1, zdiv - t / 2), "left", front, metal,
-         max_angle=p["door_max_angle"])
+    drawer(
+        b,
+        "link_2",
+        "link_0",
+        x0,
+        y0 + t,
+        y1 - t,
+        zdiv + t / 2,
+        z1 - t,
+        d - 2 * t - 0.03,
+        t,
+        front,
+        inner,
+        metal,
+        travel=p["drawer_travel"],
+    )
+    door(
+        b,
+        "link_2",
+        "link_1",
+        (x0 - t, y0, z0),
+        (x0, y1, zdiv - t / 2),
+        "left",
+        front,
+        metal,
+        max_angle=p["door_max_angle"],
+    )
     return b
 
 
@@ -82,12 +105,39 @@ def storage_furniture(seed: int) -> ObjectBuilder:
         za, zb = row_edges[j] + t / 2 * (j > 0), row_edges[j + 1] - t / 2 * (j < nrows - 1)
         name = f"link_{n}"
         if kind == "drawer":
-            drawer(b, "body", name, x0, ya, yb, za, zb, d - 2 * t - 0.03, t, front_mat, inner_mat, handle_mat,
-                   travel=rng.uniform(0.6, 0.85) * (d - 2 * t), handle=handle)
+            drawer(
+                b,
+                "body",
+                name,
+                x0,
+                ya,
+                yb,
+                za,
+                zb,
+                d - 2 * t - 0.03,
+                t,
+                front_mat,
+                inner_mat,
+                handle_mat,
+                travel=rng.uniform(0.6, 0.85) * (d - 2 * t),
+                handle=handle,
+            )
         elif kind == "door":
-            hinge = "left" if (ncols == 1 and rng.random() < 0.5) or (ncols > 1 and i < ncols / 2) else "right"
-            door(b, "body", name, (x0 - t, ya - t / 2, za - t / 2), (x0, yb + t / 2, zb + t / 2), hinge, front_mat,
-                 handle_mat, max_angle=rng.uniform(1.4, 2.2), handle=handle)
+            hinge = (
+                "left" if (ncols == 1 and rng.random() < 0.5) or (ncols > 1 and i < ncols / 2) else "right"
+            )
+            door(
+                b,
+                "body",
+                name,
+                (x0 - t, ya - t / 2, za - t / 2),
+                (x0, yb + t / 2, zb + t / 2),
+                hinge,
+                front_mat,
+                handle_mat,
+                max_angle=rng.uniform(1.4, 2.2),
+                handle=handle,
+            )
         else:
             continue
         n += 1

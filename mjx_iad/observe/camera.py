@@ -36,7 +36,9 @@ class CameraConfig:
 def eye_position(center: jax.Array, distance, azimuth_deg, altitude_deg) -> jax.Array:
     """(3,) camera position on a sphere around ``center`` (angles in degrees)."""
     az, alt = jnp.deg2rad(azimuth_deg), jnp.deg2rad(altitude_deg)
-    return center + distance * jnp.stack([jnp.cos(alt) * jnp.cos(az), jnp.cos(alt) * jnp.sin(az), jnp.sin(alt)])
+    return center + distance * jnp.stack(
+        [jnp.cos(alt) * jnp.cos(az), jnp.cos(alt) * jnp.sin(az), jnp.sin(alt)]
+    )
 
 
 def look_at(eye: jax.Array, target: jax.Array) -> jax.Array:

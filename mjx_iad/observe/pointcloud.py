@@ -43,7 +43,9 @@ class PointCloud:
         return jnp.concatenate([self.rgb, self.normal], axis=-1)
 
 
-def visibility(points_c: jax.Array, normals_c: jax.Array, cam: CameraConfig, cfg: PointCloudConfig) -> jax.Array:
+def visibility(
+    points_c: jax.Array, normals_c: jax.Array, cam: CameraConfig, cfg: PointCloudConfig
+) -> jax.Array:
     """(P,) bool: which camera-frame points lie on the front-most surface along their pixel's rays.
 
     Each pixel keeps the tangent plane of its nearest sample. Because samples are sparse, a pixel may
@@ -87,8 +89,8 @@ def visibility(points_c: jax.Array, normals_c: jax.Array, cam: CameraConfig, cfg
     best_n, best_d = jnp.zeros((h, w, 3)), jnp.zeros((h, w))
     for dy in range(2 * k + 1):  # static unrolled loop over the neighbourhood
         for dx in range(2 * k + 1):
-            n = pad_n[dy:dy + h, dx:dx + w]
-            d = pad_d[dy:dy + h, dx:dx + w]
+            n = pad_n[dy : dy + h, dx : dx + w]
+            d = pad_d[dy : dy + h, dx : dx + w]
             zc = depth_on(n, d, rays)
             better = zc < best_z
             best_z = jnp.where(better, zc, best_z)
@@ -113,8 +115,17 @@ def systematic_sample(key: jax.Array, weights: jax.Array, n: int) -> jax.Array:
     return jnp.minimum(jnp.searchsorted(c, pos, side="right"), weights.shape[0] - 1).astype(jnp.int32)
 
 
-def observe(key: jax.Array, points_w: jax.Array, normals_w: jax.Array, rgb: jax.Array, body: jax.Array,
-            r_wc: jax.Array, eye: jax.Array, cam: CameraConfig, cfg: PointCloudConfig) -> tuple[PointCloud, jax.Array]:
+def observe(
+    key: jax.Array,
+    points_w: jax.Array,
+    normals_w: jax.Array,
+    rgb: jax.Array,
+    body: jax.Array,
+    r_wc: jax.Array,
+    eye: jax.Array,
+    cam: CameraConfig,
+    cfg: PointCloudConfig,
+) -> tuple[PointCloud, jax.Array]:
     """Render one partial cloud from a surface pool posed in the world.
 
     Args: pool arrays (P, 3)/(P,) in the world frame, camera (R_wc (3, 3), eye (3,)).
@@ -128,6 +139,7 @@ def observe(key: jax.Array, points_w: jax.Array, normals_w: jax.Array, rgb: jax.
     cos = jnp.abs(jnp.sum(nc * pc, axis=-1)) / jnp.linalg.norm(pc, axis=-1)
     weight = jnp.where(visible, jnp.maximum(cos, 0.05) / z**2, 0.0)
     idx = systematic_sample(key, weight, cfg.num_points)
-    cloud = PointCloud(pc[idx], rgb[idx], nc[idx], body[idx], idx.astype(jnp.int32),
-                       jnp.sum(visible).astype(jnp.int32))
+    cloud = PointCloud(
+        pc[idx], rgb[idx], nc[idx], body[idx], idx.astype(jnp.int32), jnp.sum(visible).astype(jnp.int32)
+    )
     return cloud, visible

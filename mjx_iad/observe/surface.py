@@ -53,7 +53,7 @@ def _texture(m: mujoco.MjModel, mat: int) -> np.ndarray | None:
     if tex < 0 or m.tex_type[tex] != mujoco.mjtTexture.mjTEXTURE_2D:
         return None
     h, w, c = m.tex_height[tex], m.tex_width[tex], m.tex_nchannel[tex]
-    data = m.tex_data[m.tex_adr[tex]:m.tex_adr[tex] + h * w * c].reshape(h, w, c)
+    data = m.tex_data[m.tex_adr[tex] : m.tex_adr[tex] + h * w * c].reshape(h, w, c)
     return data[..., :3]
 
 
@@ -69,12 +69,12 @@ def sample_surface(m: mujoco.MjModel, d: mujoco.MjData, num_points: int, seed: i
             mid = m.geom_dataid[g]
             va, vn = m.mesh_vertadr[mid], m.mesh_vertnum[mid]
             fa, fn = m.mesh_faceadr[mid], m.mesh_facenum[mid]
-            verts = m.mesh_vert[va:va + vn].astype(np.float64)
-            faces = m.mesh_face[fa:fa + fn]
+            verts = m.mesh_vert[va : va + vn].astype(np.float64)
+            faces = m.mesh_face[fa : fa + fn]
             if m.mesh_texcoordnum[mid] > 0:
                 ta = m.mesh_texcoordadr[mid]
-                tc = m.mesh_texcoord[ta:ta + m.mesh_texcoordnum[mid]]
-                uv = tc[m.mesh_facetexcoord[fa:fa + fn]]  # (F, 3, 2)
+                tc = m.mesh_texcoord[ta : ta + m.mesh_texcoordnum[mid]]
+                uv = tc[m.mesh_facetexcoord[fa : fa + fn]]  # (F, 3, 2)
         else:
             verts, faces = _primitive_mesh(m, g)
         world = verts @ d.geom_xmat[g].reshape(3, 3).T + d.geom_xpos[g]
@@ -110,5 +110,9 @@ def sample_surface(m: mujoco.MjModel, d: mujoco.MjData, num_points: int, seed: i
         col = (np.floor(np.mod(uv[:, 0], 1.0) * w).astype(int)).clip(0, w - 1)
         row = (np.floor(np.mod(1.0 - uv[:, 1], 1.0) * h).astype(int)).clip(0, h - 1)
         rgb[sel] = base * tex[row, col] / 255.0
-    return SurfaceSamples(points.astype(np.float32), normals.astype(np.float32), rgb.astype(np.float32),
-                          m.geom_bodyid[geom].astype(np.int32))
+    return SurfaceSamples(
+        points.astype(np.float32),
+        normals.astype(np.float32),
+        rgb.astype(np.float32),
+        m.geom_bodyid[geom].astype(np.int32),
+    )
