@@ -144,6 +144,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"train: error: {e}", file=sys.stderr)
             return 2
         overrides = {
+            "out": out,  # the folder named now: a run copied or moved elsewhere continues there
             "steps": args.steps,
             "checkpoint_every": args.checkpoint_every,
             "log_every": args.log_every,

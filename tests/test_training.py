@@ -136,17 +136,26 @@ def _losses(run_dir):
 
 @pytest.mark.slow
 def test_resume_gives_the_same_next_losses(tmp_path, compile_cache):
-    """A run stopped after step 3 and resumed reproduces the uninterrupted run's losses (online steps included)."""
+    """A run stopped after step 3 and resumed reproduces the uninterrupted run's losses (online steps
+    included). The stopped run's folder is moved first (as a run carried back from the device is): the
+    CLI's --resume continues in the folder it is given, not the one recorded in its config."""
+    import shutil
+
+    import train as train_cli
+
     full = tiny_config(tmp_path / "full")
     training.train(full, progress=False, log=lambda *a: None)
     part = tiny_config(tmp_path / "part")
     training.train(dataclasses.replace(part, steps=3), progress=False, log=lambda *a: None)
-    training.train(part, resume=True, progress=False, log=lambda *a: None)
-    a, b = _losses(tmp_path / "full" / "run"), _losses(tmp_path / "part" / "run")
+    moved = tmp_path / "moved" / "run"
+    shutil.move(tmp_path / "part" / "run", moved)
+    assert train_cli.main(["--resume", "--out", str(moved), "--steps", "6", "--no-progress"]) == 0
+    assert not (tmp_path / "part" / "run").exists()
+    a, b = _losses(tmp_path / "full" / "run"), _losses(moved)
     assert sorted(a) == sorted(b) == list(range(1, 7))
     np.testing.assert_allclose([b[s] for s in range(4, 7)], [a[s] for s in range(4, 7)], rtol=1e-5)
     # the exported bundle loads on its own and predicts the same as the training parameters
-    prior = model_checkpoint.load(tmp_path / "part" / "run" / "motion_prior")
+    prior = model_checkpoint.load(moved / "motion_prior")
     assert prior.card["steps"] == 6 and prior.config == part.model
 
 

@@ -20,6 +20,11 @@ cp runs/gpu/motion_prior/config.json runs/gpu/motion_prior/card.json runs/gpu/*.
 cp runs/gpu/config.json $R/run_config.json 2>/dev/null
 cp -r runs/gpu/tb $R/ 2>/dev/null
 tar czf $OUT/results.tgz -C $OUT r
-# the whole run folder (orbax checkpoints included) so a later call can --resume it; <= 15 MiB a piece
-tar czf /tmp/run.tgz --exclude=gpu/tb -C runs gpu && split -b 15M -d /tmp/run.tgz $OUT/run.tgz.
+# The run folder for a later --resume, <= 15 MiB a piece (8 files come back per call): the latest
+# orbax checkpoint only; objects/ and val_objects/ are regenerated from their seeds (a 607-step run's
+# whole folder made 8 pieces).
+LATEST=$(ls runs/gpu/checkpoints | grep -E '^[0-9]+$' | sort -n | tail -1)
+OLD=$(ls runs/gpu/checkpoints | grep -E '^[0-9]+$' | sort -n | head -n -1 | sed 's#^#--exclude=gpu/checkpoints/#')
+tar czf /tmp/run.tgz --exclude=gpu/tb --exclude=gpu/objects --exclude=gpu/val_objects $OLD -C runs gpu && split -b 15M -d /tmp/run.tgz $OUT/run.tgz.
+echo "latest checkpoint $LATEST"
 ls -la $OUT
