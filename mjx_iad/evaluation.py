@@ -384,6 +384,15 @@ def _part_pixels(scene, frame, body: int) -> np.ndarray:
     return np.argwhere(shows[frame.body])
 
 
+def lever_band(lever: np.ndarray, band: tuple[float, float]) -> np.ndarray:
+    """Indices of the points whose lever (K,) (metres per unit joint velocity) lies within the quantile
+    ``band``; never empty: with few points the interpolated quantiles can fall between all of them,
+    and then every point is kept (a part showing a few pixels has no band to prefer)."""
+    lo, hi = np.quantile(lever, band)
+    good = np.flatnonzero((lever >= lo - 1e-12) & (lever <= hi + 1e-12))
+    return good if len(good) else np.arange(len(lever))
+
+
 def _kinematic_action(twin, body: int, sign: float, rng: np.random.Generator, cfg: LoopConfig):
     """Oracle action on the twin's current frame: (p camera, u camera) or None if the part is not visible."""
     import mujoco
@@ -406,8 +415,7 @@ def _kinematic_action(twin, body: int, sign: float, rng: np.random.Generator, cf
         mujoco.mj_jac(m, d, jac, None, p, body)
         vel[i] = jac[:, dof]
     lever = np.linalg.norm(vel, axis=1)
-    lo, hi = np.quantile(lever, cfg.lever_band)
-    good = np.flatnonzero((lever >= lo - 1e-12) & (lever <= hi + 1e-12))
+    good = lever_band(lever, cfg.lever_band)
     if lever[good].max() < 1e-9:
         return None
     k = int(rng.choice(good))

@@ -367,3 +367,16 @@ def test_cli_help_lists_every_flag(capsys):
         "--frames-per-action",
     ):
         assert flag in text
+
+
+def test_lever_band_picks_the_middle_quantiles_and_is_never_empty():
+    """The oracle's push points: levers within the (0.3, 0.7) quantiles (numpy's own quantiles); a part
+    showing two pixels, whose interpolated quantiles fall between them, keeps both."""
+    from mjx_iad.evaluation import lever_band
+
+    lever = np.random.default_rng(0).uniform(0.0, 0.3, 101)
+    good = lever_band(lever, (0.3, 0.7))
+    lo, hi = np.quantile(lever, (0.3, 0.7))
+    assert set(good) == set(np.flatnonzero((lever >= lo) & (lever <= hi))) and len(good) == 41
+    two = np.array([0.0969, 0.3196])
+    assert lever_band(two, (0.3, 0.7)).tolist() == [0, 1]  # quantiles 0.164 and 0.252: between the two
