@@ -242,7 +242,9 @@ class _Observer:
 
     def __call__(self, action) -> np.ndarray:
         from mjx_iad.execution import region_mask
+        from mjx_iad.geometry import apply_transform
         from mjx_iad.observe import flow
+        from mjx_iad.observe.camera import world_to_camera
 
         scene, cfg = self.scene, self.cfg
         if action.link is None and not action.detached:  # nothing was held: nothing moved
@@ -256,16 +258,14 @@ class _Observer:
             frames = action.frames or [action.frame_before, action.frame_after]
             # The point the cup holds (camera frame) moves at most the pull distance: a gate on
             # gross estimates (FlowConfig.reach_margin), from the robot's command, not the simulator.
-            held = (np.asarray(action.contact.position) - frames[0].eye) @ frames[0].r_wc
+            held = world_to_camera(np.asarray(action.contact.position), frames[0].r_wc, frames[0].eye)
             reach = scene.sim.cfg.distance
             for before, after in zip(frames[:-1], frames[1:], strict=True):
                 mask = None
                 if cfg.flow_region == "tracked":
                     acc = motion @ self.acc
-                    mask = region_mask(
-                        self.points @ acc[:3, :3].T + acc[:3, 3], before, scene.camera, dilate=1
-                    )
-                anchor = motion[:3, :3] @ held + motion[:3, 3]
+                    mask = region_mask(apply_transform(acc, self.points), before, scene.camera, dilate=1)
+                anchor = apply_transform(motion, held)
                 motion = (
                     flow.observed_motion(before, after, scene.camera, mask, cfg.flow, anchor, reach).transform
                     @ motion

@@ -43,6 +43,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
+from mjx_iad import geometry
 from mjx_iad.observe.camera import CameraConfig
 from mjx_iad.observe.depth import DepthCloudConfig, backproject, estimate_normals
 from mjx_iad.observe.render import Frame
@@ -586,20 +587,20 @@ def refine_motion(
         for name, t in starts
     ]
     if anchor is not None:
-        limit = reach + cfg.reach_margin
         moved = [anchor_displacement(r.transform, anchor) for r in results]
-        if all(m > limit for m in moved):
+        within = [r for r, m in zip(results, moved, strict=True) if m <= reach + cfg.reach_margin]
+        if not within:
             return results[int(np.argmin(moved))]
-        if moved[0] > limit:  # the flow start broke the reach: the best start that respects it
-            return min((r for r, m in zip(results, moved, strict=True) if m <= limit), key=lambda r: r.cost)
-        results = [r for r, m in zip(results, moved, strict=True) if m <= limit]
+        if within[0] is not results[0]:  # the flow start broke the reach: the best start that respects it
+            return min(within, key=lambda r: r.cost)
+        results = within
     best = min(results[1:], key=lambda r: r.cost, default=None)
     return best if best is not None and best.cost < results[0].cost - cfg.icp_margin else results[0]
 
 
 def anchor_displacement(transform: np.ndarray, anchor: np.ndarray) -> float:
     """Metres the rigid motion ``transform`` (4, 4) moves the point ``anchor`` (3,) (same frame)."""
-    return float(np.linalg.norm(transform[:3, :3] @ anchor + transform[:3, 3] - anchor))
+    return float(np.linalg.norm(geometry.apply_transform(transform, anchor) - anchor))
 
 
 def hinge_hypotheses(points: np.ndarray, angles_deg: tuple[float, ...]) -> np.ndarray:
