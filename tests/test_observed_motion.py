@@ -81,6 +81,19 @@ def test_ransac_ignores_gross_outliers():
     assert np.abs(flow.kabsch(src, dst) - t).max() > 0.05  # plain Kabsch is thrown off
 
 
+def _render_move(m, d, renderer, center, body: int, q0: float, q1: float):
+    """The keyframe with ``body``'s joint at q0 and at q1: (qpos0, qpos1, [frame at q0, frame at q1])."""
+    adr = m.jnt_qposadr[m.body_jntadr[body]]
+    qpos0, qpos1 = m.key_qpos[0].copy(), m.key_qpos[0].copy()
+    qpos0[adr], qpos1[adr] = q0, q1
+    frames = []
+    for q in (qpos0, qpos1):
+        d.qpos[:] = q
+        mujoco.mj_forward(m, d)
+        frames.append(renderer.render(d, center, *VIEW))
+    return qpos0, qpos1, frames
+
+
 @pytest.fixture(scope="module")
 def scenes(two_link_model):
     """Frames before/after each move of MOVES and the true motion, rendered from one fixed camera."""
@@ -94,14 +107,7 @@ def scenes(two_link_model):
     with RgbdRenderer(m, CAMERA) as renderer:
         for link, q0, q1 in MOVES:
             body = m.body(link).id
-            adr = m.jnt_qposadr[m.body_jntadr[body]]
-            qpos0, qpos1 = m.key_qpos[0].copy(), m.key_qpos[0].copy()
-            qpos0[adr], qpos1[adr] = q0, q1
-            frames = []
-            for q in (qpos0, qpos1):
-                d.qpos[:] = q
-                mujoco.mj_forward(m, d)
-                frames.append(renderer.render(d, center, *VIEW))
+            qpos0, qpos1, frames = _render_move(m, d, renderer, center, body, q0, q1)
             true = flow.true_motion(m, qpos0, qpos1, body, frames[0])
             out.append({"link": link, "dq": q1 - q0, "frames": frames, "true": true, "model": m})
     return out
@@ -227,17 +233,10 @@ def textureless_door(two_link_model):
     mujoco.mj_resetDataKeyframe(m, d, 0)
     mujoco.mj_forward(m, d)
     lo, hi = visual_bounds(m, d)
-    adr = m.jnt_qposadr[m.body_jntadr[door]]
     out = []
     with RgbdRenderer(m, CAMERA) as renderer:
         for q0, q1 in DOOR_TURNS:
-            qpos0, qpos1 = m.key_qpos[0].copy(), m.key_qpos[0].copy()
-            qpos0[adr], qpos1[adr] = q0, q1
-            frames = []
-            for q in (qpos0, qpos1):
-                d.qpos[:] = q
-                mujoco.mj_forward(m, d)
-                frames.append(renderer.render(d, (lo + hi) / 2, *VIEW))
+            qpos0, qpos1, frames = _render_move(m, d, renderer, (lo + hi) / 2, door, q0, q1)
             out.append(
                 {"dq": q1 - q0, "frames": frames, "true": flow.true_motion(m, qpos0, qpos1, door, frames[0])}
             )
