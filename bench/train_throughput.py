@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import itertools
 import json
 import sys
 import time
@@ -32,6 +33,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=20, help="timed steps per measurement")
     ap.add_argument(
         "--devices", nargs="+", default=["all"], help="device counts to run on: integers or 'all'"
+    )
+    ap.add_argument(
+        "--gradients",
+        nargs="+",
+        default=["gather"],
+        choices=["gather", "scatter"],
+        help="BackboneConfig.gradients to time (scatter: autodiff's scatter-add transposes, the baseline)",
     )
     ap.add_argument("--online", action="store_true", help="time the online-sampling generator instead")
     ap.add_argument("--workdir", default="runs/bench_train", help="objects cache")
@@ -58,14 +66,18 @@ def main(argv: list[str] | None = None) -> int:
         mesh = Mesh(np.array(all_devices[:n_dev]), ("data",))
         replicated, sharded = NamedSharding(mesh, P()), NamedSharding(mesh, P("data"))
         lib = jax.device_put(to_device(lib_host), replicated)
-        for k in args.actions_per_state:
+        for k, gradients in itertools.product(args.actions_per_state, args.gradients):
             b = args.states * n_dev
+            model_cfg = getattr(MotionPriorConfig, args.model)()
+            model_cfg = dataclasses.replace(
+                model_cfg, backbone=dataclasses.replace(model_cfg.backbone, gradients=gradients)
+            )
             cfg = dataclasses.replace(
                 training.preset("gpu"),
                 states=b,
                 actions_per_state=k,
                 points=args.points,
-                model=getattr(MotionPriorConfig, args.model)(),
+                model=model_cfg,
             )
             engine = training._engine(cfg)
             model = MotionPrior(cfg.model)
@@ -123,6 +135,7 @@ def main(argv: list[str] | None = None) -> int:
                 "B": b,
                 "N": args.points,
                 "model": args.model,
+                "gradients": gradients,
                 "params": int(sum(x.size for x in jax.tree_util.tree_leaves(state.params))),
                 "pairs_per_s": pairs / t_loop,
                 "states_per_s": args.steps * b / t_loop,
@@ -137,7 +150,7 @@ def main(argv: list[str] | None = None) -> int:
             if args.json:  # after every row: a run cut short keeps what it measured
                 Path(args.json).write_text(json.dumps(rows, indent=1) + "\n")
             print(
-                f"devices {n_dev} K {k}: {row['pairs_per_s']:,.0f} pairs/s, generator share "
+                f"devices {n_dev} K {k} {gradients}: {row['pairs_per_s']:,.0f} pairs/s, generator share "
                 f"{row['generator_share']:.2f}, step {row['step_ms']:.1f} ms",
                 flush=True,
             )
@@ -147,20 +160,20 @@ def main(argv: list[str] | None = None) -> int:
         f"{jax.__version__}\n"
     )
     print(
-        "| devices | K | B states | N | pairs/s | states/s | train step alone (pairs/s) | generator alone (pairs/s) "
+        "| devices | gradients | K | B states | N | pairs/s | states/s | train step alone (pairs/s) | generator alone (pairs/s) "
         "| generator share | step ms |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(
-            f"| {r['devices']} | {r['K']} | {r['B']} | {r['N']} | {r['pairs_per_s']:,.0f} | {r['states_per_s']:,.0f} "
+            f"| {r['devices']} | {r['gradients']} | {r['K']} | {r['B']} | {r['N']} | {r['pairs_per_s']:,.0f} | {r['states_per_s']:,.0f} "
             f"| {r['train_only_pairs_per_s']:,.0f} | {r['generator_pairs_per_s']:,.0f} | {r['generator_share']:.2f} "
             f"| {r['step_ms']:.1f} |"
         )
-    base = {r["K"]: r for r in rows if r["devices"] == 1}
+    base = {(r["K"], r["gradients"]): r for r in rows if r["devices"] == 1}
     for r in rows:
-        if r["devices"] > 1 and r["K"] in base:
-            eff = r["pairs_per_s"] / (r["devices"] * base[r["K"]]["pairs_per_s"])
+        if r["devices"] > 1 and (r["K"], r["gradients"]) in base:
+            eff = r["pairs_per_s"] / (r["devices"] * base[r["K"], r["gradients"]]["pairs_per_s"])
             print(f"scaling K={r['K']}: {r['devices']} devices at {eff:.1%} of linear")
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1) + "\n")

@@ -41,7 +41,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from converters.errors import InputError
-from mjx_iad.model import grid, serialization
+from mjx_iad.model import gathers, grid, serialization
 from mjx_iad.model.config import BackboneConfig
 
 
@@ -63,6 +63,13 @@ def attention_implementation(requested: str | None, dtype: str, head_dim: int) -
 def gather_points(x: jax.Array, index: jax.Array) -> jax.Array:
     """(B, M, C) and (B, ...) int indices into M -> (B, ..., C)."""
     return jax.vmap(lambda values, i: values[i])(x, index)
+
+
+def permute_points(x: jax.Array, order: jax.Array, inverse: jax.Array, gradients: str) -> jax.Array:
+    """(B, M, C) -> x[order] per cloud; with "gather" gradients the backward pass gathers by ``inverse``."""
+    if gradients == "scatter":
+        return gather_points(x, order)
+    return jax.vmap(gathers.permute)(x, order, inverse)
 
 
 @struct.dataclass
@@ -125,13 +132,19 @@ class Cpe(nn.Module):
     channels: int
     kind: str = "sparse_conv"
     dtype: str = "float32"
+    gradients: str = "gather"
 
     @nn.compact
     def __call__(self, x: jax.Array, cells: grid.Neighbourhood) -> jax.Array:
         dtype = compute_dtype(self.dtype)
         offsets = grid.STENCIL.shape[0]
-        mean = jax.vmap(grid.cell_mean)(x, cells)  # (B, M, C)
-        around = gather_points(mean, cells.neighbours) * cells.valid[..., None].astype(dtype)  # (B, M, 27, C)
+        if self.gradients == "scatter":  # per point, autodiff's transposes (the reference)
+            mean = jax.vmap(grid.cell_mean)(x, cells)  # (B, M, C) per cell id
+            around = gather_points(mean, cells.neighbours) * cells.valid[..., None].astype(dtype)
+        else:  # per cell id, broadcast to the points after the convolution
+            mean = jax.vmap(gathers.cell_mean)(x, cells)  # (B, M, C) per cell id
+            around = jax.vmap(gathers.stencil_gather)(mean, cells.cell_neighbours, cells.cell_valid)
+        # around: (B, M, 27, C), per point ("scatter") or per cell id ("gather")
         if self.kind == "sparse_conv":
             init = nn.initializers.variance_scaling(
                 1.0, "fan_in", "truncated_normal", in_axis=(0, 1), out_axis=2
@@ -142,6 +155,8 @@ class Cpe(nn.Module):
             init = nn.initializers.variance_scaling(1.0, "fan_in", "truncated_normal", in_axis=0, out_axis=1)
             kernel = self.param("kernel", init, (offsets, self.channels), jnp.float32)
             y = jnp.einsum("bmkc,kc->bmc", around, kernel.astype(dtype))
+        if self.gradients != "scatter":
+            y = jax.vmap(gathers.cell_broadcast)(y, cells)  # (B, M, C) per point
         y = y + self.param("bias", nn.initializers.zeros, (self.channels,), jnp.float32).astype(dtype)
         y = nn.Dense(self.channels, dtype=dtype, name="linear")(y)
         return nn.LayerNorm(dtype=dtype, name="norm")(y)
@@ -155,20 +170,22 @@ class PatchAttention(nn.Module):
     patch_size: int
     dtype: str = "float32"
     implementation: str | None = None
+    gradients: str = "gather"
 
     @nn.compact
     def __call__(self, x: jax.Array, order: jax.Array, inverse: jax.Array) -> jax.Array:
         b, m, c = x.shape
         dtype = compute_dtype(self.dtype)
         patch = min(self.patch_size, m)
-        qkv = nn.Dense(3 * c, dtype=dtype, name="qkv")(gather_points(x, order))  # (B, M, 3C) serialized
+        serialized = permute_points(x, order, inverse, self.gradients)
+        qkv = nn.Dense(3 * c, dtype=dtype, name="qkv")(serialized)  # (B, M, 3C)
         qkv = qkv.reshape(b * (m // patch), patch, 3, self.heads, c // self.heads)
         implementation = attention_implementation(self.implementation, self.dtype, c // self.heads)
         out = jax.nn.dot_product_attention(
             qkv[:, :, 0], qkv[:, :, 1], qkv[:, :, 2], implementation=implementation
         )  # (B M/P, P, H, C/H)
         out = nn.Dense(c, dtype=dtype, name="proj")(out.reshape(b, m, c))
-        return gather_points(out, inverse)  # back to the input order
+        return permute_points(out, inverse, order, self.gradients)  # back to the input order
 
 
 class Block(nn.Module):
@@ -180,10 +197,10 @@ class Block(nn.Module):
     def __call__(self, x, cells: grid.Neighbourhood, order: jax.Array, inverse: jax.Array) -> jax.Array:
         cfg = self.config
         dtype = compute_dtype(cfg.dtype)
-        x = x + Cpe(self.channels, cfg.cpe, cfg.dtype, name="cpe")(x, cells)
+        x = x + Cpe(self.channels, cfg.cpe, cfg.dtype, cfg.gradients, name="cpe")(x, cells)
         h = nn.LayerNorm(dtype=dtype, name="norm1")(x)
         x = x + PatchAttention(
-            self.channels, self.heads, cfg.patch_size, cfg.dtype, cfg.attention, name="attn"
+            self.channels, self.heads, cfg.patch_size, cfg.dtype, cfg.attention, cfg.gradients, name="attn"
         )(h, order, inverse)
         h = nn.LayerNorm(dtype=dtype, name="norm2")(x)
         h = nn.Dense(int(self.channels * cfg.mlp_ratio), dtype=dtype, name="fc1")(h)
@@ -197,17 +214,15 @@ class Pool(nn.Module):
     channels: int
     stride: int
     dtype: str = "float32"
+    gradients: str = "gather"
 
     @nn.compact
     def __call__(self, x: jax.Array, pooling: grid.Pooling) -> jax.Array:
         dtype = compute_dtype(self.dtype)
         b, m, _ = x.shape
         h = nn.Dense(self.channels, dtype=dtype, name="proj")(x)
-        h = (
-            gather_points(h, pooling.order)
-            .reshape(b, m // self.stride, self.stride, self.channels)
-            .max(axis=2)
-        )
+        h = permute_points(h, pooling.order, pooling.inverse, self.gradients)  # (B, M, C') along the curve
+        h = h.reshape(b, m // self.stride, self.stride, self.channels).max(axis=2)
         return nn.gelu(nn.LayerNorm(dtype=dtype, name="norm")(h))
 
 
@@ -216,6 +231,7 @@ class Unpool(nn.Module):
 
     channels: int
     dtype: str = "float32"
+    gradients: str = "gather"
 
     @nn.compact
     def __call__(self, coarse: jax.Array, skip: jax.Array, pooling: grid.Pooling) -> jax.Array:
@@ -228,7 +244,9 @@ class Unpool(nn.Module):
                 nn.Dense(self.channels, dtype=dtype, name="skip_proj")(skip)
             )
         )
-        return side + gather_points(up, pooling.parent)
+        if self.gradients == "scatter":
+            return side + gather_points(up, pooling.parent)
+        return side + jax.vmap(gathers.run_broadcast)(up, pooling.order, pooling.parent)
 
 
 class PointTransformer(nn.Module):
@@ -282,13 +300,15 @@ class PointTransformer(nn.Module):
         for s in range(cfg.num_stages):
             channels = cfg.encoder_channels[s]
             if s > 0:
-                x = Pool(channels, cfg.pooling_stride, cfg.dtype, name=f"pool{s}")(x, levels[s - 1].pooling)
+                x = Pool(channels, cfg.pooling_stride, cfg.dtype, cfg.gradients, name=f"pool{s}")(
+                    x, levels[s - 1].pooling
+                )
             elif cfg.stem_channels != channels:
                 x = nn.Dense(channels, dtype=dtype, name="stem_out")(x)
             x = stage(x, s, channels, cfg.encoder_heads[s], cfg.encoder_depths[s], f"enc{s}")
             skips.append(x)
         for s in reversed(range(cfg.num_stages - 1)):
             channels = cfg.decoder_channels[s]
-            x = Unpool(channels, cfg.dtype, name=f"unpool{s}")(x, skips[s], levels[s].pooling)
+            x = Unpool(channels, cfg.dtype, cfg.gradients, name=f"unpool{s}")(x, skips[s], levels[s].pooling)
             x = stage(x, s, channels, cfg.decoder_heads[s], cfg.decoder_depths[s], f"dec{s}")
         return x.astype(jnp.float32)

@@ -17,6 +17,7 @@ ORDERS = ("z", "z-trans", "hilbert", "hilbert-trans")
 CPE_KINDS = ("sparse_conv", "depthwise")
 DTYPES = ("float32", "bfloat16")
 ATTENTION_IMPLEMENTATIONS = (None, "xla", "cudnn")
+GRADIENT_KINDS = ("gather", "scatter")
 MAX_SERIALIZATION_DEPTH = 10  # 3 x 10 bits: codes and cell keys fit 30 bits (uint32 / int32)
 
 
@@ -55,6 +56,10 @@ class BackboneConfig:
     )
     dtype: str = "float32"  # compute dtype; parameters are always float32
     attention: str | None = None  # "xla" | "cudnn" | None: cuDNN on a GPU in bf16, XLA elsewhere
+    # Gradients of the index maps (orders, cells, the CPE's neighbour map, pooling runs): "gather" uses
+    # their structure so backward passes are gathers (mjx_iad.model.gathers); "scatter" is autodiff's
+    # scatter-add transposes, the reference. Same values and parameters either way.
+    gradients: str = "gather"
 
     def __post_init__(self):
         stages = len(self.encoder_channels)
@@ -92,6 +97,12 @@ class BackboneConfig:
             )
         if self.cpe not in CPE_KINDS:
             _fail("BackboneConfig.cpe", f"unknown kind {self.cpe!r}", "use one of " + ", ".join(CPE_KINDS))
+        if self.gradients not in GRADIENT_KINDS:
+            _fail(
+                "BackboneConfig.gradients",
+                f"unknown kind {self.gradients!r}",
+                "use one of " + ", ".join(GRADIENT_KINDS),
+            )
         if self.dtype not in DTYPES:
             _fail("BackboneConfig.dtype", f"unknown dtype {self.dtype!r}", "use 'float32' or 'bfloat16'")
         if self.attention not in ATTENTION_IMPLEMENTATIONS:

@@ -40,6 +40,11 @@ class Neighbourhood:
     count: jax.Array  # (N,) float32 points per cell id (0 for unused ids)
     neighbours: jax.Array  # (N, 27) int32 cell id of each stencil offset (0 where absent)
     valid: jax.Array  # (N, 27) bool the neighbouring cell holds points
+    order: jax.Array  # (N,) int32 the points sorted by cell (stable): cell id c holds order[start[c]:end[c]]
+    start: jax.Array  # (N,) int32 first sorted position of each cell id (N for unused ids)
+    end: jax.Array  # (N,) int32 one past its last (N for unused ids)
+    cell_neighbours: jax.Array  # (N, 27) int32 the neighbour map per cell id (its points share it)
+    cell_valid: jax.Array  # (N, 27) bool per cell id (False for unused ids)
 
 
 def cell_key(grid: jax.Array, depth: int) -> jax.Array:
@@ -64,7 +69,23 @@ def neighbourhood(grid: jax.Array, depth: int) -> Neighbourhood:
     at = jnp.minimum(jnp.searchsorted(sorted_keys, query.reshape(-1)), n - 1).reshape(query.shape)
     valid = inside & (sorted_keys[at] == query)
     neighbours = jnp.where(valid, sorted_cell[at], 0)
-    return Neighbourhood(cell=cell, count=count, neighbours=neighbours, valid=valid)
+
+    ids = jnp.arange(n, dtype=jnp.int32)
+    start = jnp.searchsorted(sorted_cell, ids, side="left").astype(jnp.int32)  # N past the last cell
+    end = jnp.searchsorted(sorted_cell, ids, side="right").astype(jnp.int32)
+    used = start < end
+    first_point = order[jnp.minimum(start, n - 1)]  # (N,) a point of each cell id: its neighbour row
+    return Neighbourhood(
+        cell=cell,
+        count=count,
+        neighbours=neighbours,
+        valid=valid,
+        order=order.astype(jnp.int32),
+        start=start,
+        end=end,
+        cell_neighbours=jnp.where(used[:, None], neighbours[first_point], 0),
+        cell_valid=used[:, None] & valid[first_point],
+    )
 
 
 def cell_mean(features: jax.Array, cells: Neighbourhood) -> jax.Array:
@@ -79,6 +100,7 @@ class Pooling:
 
     order: jax.Array  # (N,) int32 points along the z-order curve; run j is order[j*stride:(j+1)*stride]
     parent: jax.Array  # (N,) int32 coarse point of each fine point
+    inverse: jax.Array  # (N,) int32 position of each fine point along the curve: parent = inverse // stride
     xyz: jax.Array  # (N / stride, 3) coarse points: the mean of their run (metres)
 
 
@@ -91,6 +113,6 @@ def pooling_runs(xyz: jax.Array, grid_size: float, stride: int, depth: int) -> P
     n = xyz.shape[0]
     codes = serialization.z_order_code(serialization.grid_coordinates(xyz, grid_size, depth), depth)
     order = jnp.argsort(codes, stable=True).astype(jnp.int32)
-    parent = serialization.inverse_permutation(order) // stride
+    inverse = serialization.inverse_permutation(order)
     coarse = xyz[order].reshape(n // stride, stride, 3).mean(axis=1)
-    return Pooling(order=order, parent=parent, xyz=coarse)
+    return Pooling(order=order, parent=inverse // stride, inverse=inverse, xyz=coarse)
