@@ -23,6 +23,7 @@ from mjx_iad.model import (
     MotionPrior,
     MotionPriorConfig,
     count_parameters,
+    gathers,
     geodesic_distance,
     global_motion,
     grid,
@@ -353,6 +354,92 @@ def test_pooling_runs_follow_the_z_order_and_keep_the_mean():
     spread = np.linalg.norm(xyz - coarse[parent], axis=1).mean()
     random_groups = xyz[rng.permutation(1024)].reshape(256, 4, 3)
     assert spread < 0.2 * np.linalg.norm(random_groups - random_groups.mean(1, keepdims=True), axis=2).mean()
+
+
+def _plain_vjp(fn, x, g):
+    """Autodiff's transpose of ``fn`` (XLA's scatter-adds) applied to the cotangent g."""
+    return jax.vjp(fn, x)[1](g)[0]
+
+
+def test_gather_only_transposes_equal_autodiffs_scatters():
+    """Each op of mjx_iad.model.gathers: the same values as the plain gather and a backward pass equal to
+    autodiff's scatter-add transpose, on a cloud with shared and empty cells (duplicated points)."""
+    rng = np.random.default_rng(12)
+    cells_xyz = rng.integers(500, 508, size=(256, 3)).astype(np.int32)  # 512 cells for 256 points
+    cells_xyz[200:] = cells_xyz[:56]  # duplicated points share cells
+    nb = grid.neighbourhood(jnp.asarray(cells_xyz), 10)
+    x = jnp.asarray(rng.normal(size=(256, 5)).astype(np.float32))
+    g = jnp.asarray(rng.normal(size=(256, 5)).astype(np.float32))
+
+    order = jnp.asarray(rng.permutation(256).astype(np.int32))
+    inverse = serialization.inverse_permutation(order)
+    np.testing.assert_array_equal(gathers.permute(x, order, inverse), x[order])
+    np.testing.assert_allclose(
+        _plain_vjp(lambda v: gathers.permute(v, order, inverse), x, g), _plain_vjp(lambda v: v[order], x, g)
+    )
+
+    pool = grid.pooling_runs(jnp.asarray(rng.normal(size=(256, 3)).astype(np.float32)), 0.05, 4, 10)
+    coarse = x[:64]
+    np.testing.assert_array_equal(gathers.run_broadcast(coarse, pool.order, pool.parent), coarse[pool.parent])
+    np.testing.assert_allclose(
+        _plain_vjp(lambda v: gathers.run_broadcast(v, pool.order, pool.parent), coarse, g),
+        _plain_vjp(lambda v: v[pool.parent], coarse, g),
+        atol=1e-5,
+    )
+
+    np.testing.assert_allclose(gathers.cell_mean(x, nb), grid.cell_mean(x, nb), atol=1e-5)
+    np.testing.assert_allclose(
+        _plain_vjp(lambda v: gathers.cell_mean(v, nb), x, g),
+        _plain_vjp(lambda v: grid.cell_mean(v, nb), x, g),
+    )
+    np.testing.assert_array_equal(gathers.cell_broadcast(x, nb), x[nb.cell])
+    np.testing.assert_allclose(
+        _plain_vjp(lambda v: gathers.cell_broadcast(v, nb), x, g),
+        _plain_vjp(lambda v: v[nb.cell], x, g),
+        atol=1e-5,
+    )
+
+    # The cell-level neighbour map is the point-level one of any of the cell's points.
+    np.testing.assert_array_equal(np.asarray(nb.cell_neighbours)[np.asarray(nb.cell)], nb.neighbours)
+    np.testing.assert_array_equal(np.asarray(nb.cell_valid)[np.asarray(nb.cell)], nb.valid)
+    assert not np.asarray(nb.cell_valid)[len(np.unique(cells_xyz, axis=0)) :].any()  # unused ids
+    mean = gathers.cell_mean(x, nb)
+    g27 = jnp.asarray(rng.normal(size=(256, 27, 5)).astype(np.float32))
+    plain = lambda v: v[nb.cell_neighbours] * nb.cell_valid[..., None]  # noqa: E731
+    np.testing.assert_array_equal(
+        gathers.stencil_gather(mean, nb.cell_neighbours, nb.cell_valid), plain(mean)
+    )
+    np.testing.assert_allclose(
+        _plain_vjp(lambda v: gathers.stencil_gather(v, nb.cell_neighbours, nb.cell_valid), mean, g27),
+        _plain_vjp(plain, mean, g27),
+        atol=1e-5,
+    )
+
+
+def test_backbone_gradients_do_not_depend_on_the_transpose_kind(inputs, params):
+    """BackboneConfig.gradients 'gather' (the default) and 'scatter' give the same features and the same
+    parameter gradients of a training forward pass (order shuffling included)."""
+    import dataclasses
+
+    def loss(kind):
+        cfg = dataclasses.replace(CONFIG.backbone, gradients=kind)
+        net = PointTransformer(cfg)
+        weights = jnp.asarray(np.random.default_rng(13).normal(size=(B, N, cfg.out_channels)), jnp.float32)
+
+        def f(p):
+            out = net.apply(
+                {"params": p}, inputs.xyz, inputs.features, train=True, rngs={"shuffle": jax.random.key(4)}
+            )
+            return jnp.mean(out * weights)
+
+        return jax.jit(jax.value_and_grad(f))(params["params"]["backbone"])
+
+    (value_gather, grad_gather), (value_scatter, grad_scatter) = loss("gather"), loss("scatter")
+    np.testing.assert_allclose(value_gather, value_scatter, rtol=1e-4, atol=1e-6)
+    for a, b in zip(
+        jax.tree_util.tree_leaves(grad_gather), jax.tree_util.tree_leaves(grad_scatter), strict=True
+    ):
+        np.testing.assert_allclose(a, b, rtol=1e-3, atol=1e-3 * float(jnp.max(jnp.abs(b))) + 1e-9)
 
 
 # ---------------------------------------------------------------- backbone, heads

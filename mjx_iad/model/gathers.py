@@ -10,8 +10,8 @@ structure that makes its transpose a gather too:
 - a permutation's transpose is its inverse permutation;
 - a run broadcast (coarse point -> the ``stride`` fine points of its run) transposes to a sum over
   each run of the points in run order;
-- a cell broadcast (cell -> its points) transposes to a per-cell sum, computed from the points sorted
-  by cell as differences of a float32 prefix sum at the cells' start and end;
+- a cell broadcast (cell -> its points) transposes to a per-cell sum: a segmented float32 prefix sum
+  along the points sorted by cell, read at each cell's last point;
 - the neighbour map is symmetric: if cell c' is cell c's neighbour at stencil offset k, then c is c''s
   neighbour at the opposite offset 26 - k, so the transpose gathers the cotangent rows of the
   neighbours at the mirrored offsets.
@@ -66,11 +66,27 @@ def _run_broadcast_bwd(residuals, g):
 run_broadcast.defvjp(_run_broadcast_fwd, _run_broadcast_bwd)
 
 
+def _segmented_add(a, b):
+    """Combine of a segmented prefix sum: (starts-a-segment, value) pairs; a start resets the sum."""
+    start_a, value_a = a
+    start_b, value_b = b
+    return start_a | start_b, jnp.where(start_b[..., None], value_b, value_a + value_b)
+
+
 def _cell_sum(x: jax.Array, cells: grid.Neighbourhood) -> jax.Array:
-    """(M, C) per-point values -> (M, C) their sum per cell id (0 for unused ids), float32 prefix sums."""
-    prefix = jnp.cumsum(x[cells.order].astype(jnp.float32), axis=0)  # (M, C) along the sorted points
-    prefix = jnp.concatenate([jnp.zeros_like(prefix[:1]), prefix])  # (M + 1, C)
-    return (prefix[cells.end] - prefix[cells.start]).astype(x.dtype)
+    """(M, C) per-point values -> (M, C) their sum per cell id (0 for unused ids).
+
+    A segmented prefix sum (float32) along the points sorted by cell, read at each cell's last point:
+    every partial sum stays within one cell, so the rounding is that of the cell's own sum.
+    """
+    m = x.shape[0]
+    sorted_x = x[cells.order].astype(jnp.float32)  # (M, C)
+    sorted_cell = cells.cell[cells.order]  # (M,) non-decreasing
+    starts = jnp.concatenate([jnp.ones(1, bool), sorted_cell[1:] != sorted_cell[:-1]])  # (M,) a cell's first
+    _, running = jax.lax.associative_scan(_segmented_add, (starts, sorted_x))
+    last = jnp.clip(cells.end - 1, 0, m - 1)
+    used = (cells.end > cells.start)[:, None]
+    return jnp.where(used, running[last], 0.0).astype(x.dtype)
 
 
 @jax.custom_vjp
