@@ -80,6 +80,10 @@ class LoopConfig:
     flow: FlowConfig = field(default_factory=FlowConfig)
     baseline: BaselineConfig = field(default_factory=BaselineConfig)  # A-E: budget and action sampling
     flow_region: str = "tracked"  # "tracked" (the part's points moved by its observed motion) | "moving"
+    # The anticipated motion of each action is one more start of the observed-motion depth refinement:
+    # ICP tests the normal hypothesis against the frames, and it wins only where it explains frame 1's
+    # depth better than the flow estimate by FlowConfig.icp_margin (docs/evaluation.md).
+    anticipated_start: bool = True
     cloud_points: int = 4096  # S_0 size for the twin methods (ours uses the prior's training N)
     trajectory_points: int = 512  # part points whose trajectories are compared (seeded subset)
     # Oracle: points drawn among those whose lever (speed per unit joint motion) lies between these
@@ -240,7 +244,9 @@ class _Observer:
         self.scene, self.cfg, self.points = scene, cfg, points_c
         self.acc = np.eye(4)
 
-    def __call__(self, action) -> np.ndarray:
+    def __call__(self, action, anticipated: np.ndarray | None = None) -> np.ndarray:
+        """The action's observed motion (4, 4, camera frame); ``anticipated`` (4, 4): the motion expected
+        of a normal part, one more start of the depth refinement (``LoopConfig.anticipated_start``)."""
         from mjx_iad.execution import region_mask
         from mjx_iad.geometry import apply_transform
         from mjx_iad.observe import flow
@@ -260,6 +266,9 @@ class _Observer:
             # gross estimates (FlowConfig.reach_margin), from the robot's command, not the simulator.
             held = world_to_camera(np.asarray(action.contact.position), frames[0].r_wc, frames[0].eye)
             reach = scene.sim.cfg.distance
+            hints = ()
+            if anticipated is not None and cfg.anticipated_start and len(frames) == 2:
+                hints = (("anticipated", np.asarray(anticipated)),)
             for before, after in zip(frames[:-1], frames[1:], strict=True):
                 mask = None
                 if cfg.flow_region == "tracked":
@@ -267,7 +276,9 @@ class _Observer:
                     mask = region_mask(apply_transform(acc, self.points), before, scene.camera, dilate=1)
                 anchor = apply_transform(motion, held)
                 motion = (
-                    flow.observed_motion(before, after, scene.camera, mask, cfg.flow, anchor, reach).transform
+                    flow.observed_motion(
+                        before, after, scene.camera, mask, cfg.flow, anchor, reach, hints
+                    ).transform
                     @ motion
                 )
         self.acc = motion @ self.acc
@@ -319,7 +330,7 @@ def run_ours(prep: Prepared, plan, cfg: LoopConfig) -> tuple[list[dict], list]:
         observed, anticipated = [], []
         for step in part.steps:
             action = scene.act(step.position, step.direction)
-            observed.append(observer(action))
+            observed.append(observer(action, step.transform))
             anticipated.append(step.transform)
             actions.append(_action_record(action, link, step.phase, step))
         rec = {
@@ -485,7 +496,7 @@ def run_twin(prep: Prepared, twin, cfg: LoopConfig) -> tuple[list[dict], list]:
             twin_action = twin.act(p_c, u_c, keep_frames=False)
             anticipated.append(twin_action.true_motion[link] if twin_action.link else np.eye(4))
             action = scene.act(p_c, u_c)
-            observed.append(observer(action))
+            observed.append(observer(action, anticipated[-1]))
             actions.append(_action_record(action, link, phase))
             phases.append(phase)
             if cfg.method == "random":

@@ -14,7 +14,7 @@ from mjx_iad.objects.storage import TWO_LINK
 from mjx_iad.observe import flow
 from mjx_iad.observe.camera import CameraConfig
 from mjx_iad.observe.depth import backproject
-from mjx_iad.observe.render import RgbdRenderer
+from mjx_iad.observe.render import Frame, RgbdRenderer
 
 CAMERA = CameraConfig(height=240, width=320)
 VIEW = (200.0, 30.0)  # azimuth, altitude (degrees)
@@ -304,6 +304,68 @@ def test_reach_gate_replaces_a_gross_estimate(textureless_door):
         rot, err = _errors(gated.transform, s["true"], f0)
         assert gated.start != "flow" and rot < 2 and err < 0.01, (gated.start, rot, err)
         assert flow.anchor_displacement(gated.transform, held) <= reach
+
+
+def test_an_anticipated_hint_is_tested_against_the_frames_not_trusted(textureless_door):
+    """The AD loop passes the anticipated motion as one more ICP start. A hint 3 degrees off the true
+    turn wins over a flow estimate that ICP cannot repair (0.5 m off) and ends within 2 degrees / 1 cm
+    of the truth; a wrong hint (the turn reversed) does not displace a correct estimate."""
+    cfg = flow.FlowConfig(icp_angles=(), icp_multistart=False)
+    shift = np.eye(4)
+    shift[:3, 3] = [0.5, 0.0, 0.0]
+    for s in textureless_door:
+        f0, f1 = s["frames"]
+        mask = s["true"].inliers
+        truth = s["true"].transform
+        gross = shift @ truth
+        alone = flow.refine_motion(f0, f1, CAMERA, mask, gross, cfg)
+        assert alone.start == "flow" and _errors(alone.transform, s["true"], f0)[1] > 0.01
+        centre = backproject(f0.depth, CAMERA)[mask].mean(axis=0) @ truth[:3, :3].T + truth[:3, 3]
+        off = np.eye(4)  # 3 degrees about a vertical line through the turned door's centre
+        off[:3, :3] = Rotation.from_rotvec(np.radians(3.0) * np.array([0.0, 1.0, 0.0])).as_matrix()
+        off[:3, 3] = centre - off[:3, :3] @ centre
+        hinted = flow.refine_motion(f0, f1, CAMERA, mask, gross, cfg, hints=(("anticipated", off @ truth),))
+        rot, err = _errors(hinted.transform, s["true"], f0)
+        assert hinted.start == "anticipated" and rot < 2 and err < 0.01, (hinted.start, rot, err)
+        wrong = flow.refine_motion(
+            f0, f1, CAMERA, mask, truth, cfg, hints=(("anticipated", np.linalg.inv(truth)),)
+        )
+        rot, err = _errors(wrong.transform, s["true"], f0)
+        assert wrong.start == "flow" and rot < 2 and err < 0.01, (wrong.start, rot, err)
+
+
+def test_chromaticity_ignores_shading_and_drops_pairs_of_another_colour():
+    """rgb / (r + g + b): equal for a colour and its shaded copy, NaN for dark pixels; in the ICP
+    association a surface point of another colour at the right depth is no partner (a lid that lay on
+    its base is not the base)."""
+    tan = np.array([[108, 95, 59]], np.uint8)
+    np.testing.assert_allclose(
+        flow.chromaticity(tan), flow.chromaticity((tan * 0.6).astype(np.uint8)), atol=5e-3
+    )
+    assert np.isnan(flow.chromaticity(np.array([[10, 12, 9]], np.uint8))).all()
+    gray = np.array([[117, 117, 117]], np.uint8)
+    assert np.linalg.norm(flow.chromaticity(tan) - flow.chromaticity(gray)) > flow.FlowConfig().icp_chroma_tol
+
+    h, w = CAMERA.height, CAMERA.width
+    depth = np.full((h, w), 5.0, np.float32)
+    frame = Frame(
+        rgb=np.broadcast_to(gray.reshape(1, 1, 3), (h, w, 3)).copy(),
+        depth=depth,
+        body=np.zeros((h, w), np.int32),
+        r_wc=np.eye(3),
+        eye=np.zeros(3),
+    )
+    target = flow._Target(frame, CAMERA)
+    src = backproject(depth, CAMERA).reshape(-1, 3)[::97][:200]  # (K, 3) on the plane z = 5
+    normals = np.tile([0.0, 0.0, -1.0], (len(src), 1))
+    cfg = flow.FlowConfig()
+    same = flow._associate(
+        np.eye(4), src, normals, target, 2.0, cfg, src_chroma=flow.chromaticity(np.repeat(gray, len(src), 0))
+    )
+    other = flow._associate(
+        np.eye(4), src, normals, target, 2.0, cfg, src_chroma=flow.chromaticity(np.repeat(tan, len(src), 0))
+    )
+    assert same["ok"].all() and not other["ok"].any()
 
 
 def test_hinge_hypotheses_turn_about_the_region_edges():

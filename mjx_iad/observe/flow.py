@@ -102,6 +102,12 @@ class FlowConfig:
     # slide and spin) are not updated: the start's value holds there.
     icp_rank_tol: float = 1e-3
     icp_min_points: int = 50  # fewer valid region points: no refinement
+    # Colour consistency of ICP pairs: a pair whose chromaticities (rgb / (r + g + b), invariant to
+    # the shading change of a turned surface) differ by more than this (L2) is no pair: depth alone
+    # cannot tell a lid from the base it lay on. Pixels darker than chroma_min_brightness (mean of
+    # r, g, b in [0, 1]) have no reliable chromaticity and pass. None: depth only.
+    icp_chroma_tol: float | None = 0.08
+    chroma_min_brightness: float = 0.08
     # The held point's reach: with an ``anchor`` (the camera-frame point the cup holds) a motion that
     # moves it farther than the cup can pull it (the action's distance, given as ``reach``) plus this
     # margin (metres: the weld's give) is not physical; refine_motion then keeps the best start that
@@ -360,6 +366,17 @@ class IcpResult:
     pixels: np.ndarray | None = None  # refine_motion: (K,) flat frame-0 pixel index of each region point
 
 
+def chromaticity(rgb: np.ndarray, min_brightness: float = 0.08) -> np.ndarray:
+    """(..., 3) uint8 or [0, 1] colours -> (..., 3) rgb / (r + g + b); NaN where the mean of r, g, b is
+    below ``min_brightness`` (of 1): there the ratio is noise."""
+    x = np.asarray(rgb, np.float64)
+    if np.issubdtype(np.asarray(rgb).dtype, np.integer):
+        x = x / 255.0
+    total = x.sum(axis=-1, keepdims=True)
+    out = x / np.maximum(total, 1e-9)
+    return np.where(total / 3 >= min_brightness, out, np.nan)
+
+
 class _Target:
     """Frame 1 as an ICP target: back-projected points, object mask and normals computed on demand.
 
@@ -368,10 +385,11 @@ class _Target:
     the object's tens of thousands), and are cached across iterations and starts.
     """
 
-    def __init__(self, frame: Frame, camera: CameraConfig):
+    def __init__(self, frame: Frame, camera: CameraConfig, min_brightness: float = 0.08):
         self.camera = camera
         self.points = backproject(frame.depth, camera).reshape(-1, 3)  # (H*W, 3) camera frame, metres
         self.valid = (np.isfinite(frame.depth) & (frame.body >= 0)).reshape(-1)  # (H*W,) object pixels
+        self.chroma = chromaticity(frame.rgb.reshape(-1, 3), min_brightness)  # (H*W, 3), NaN if dark
         self._tree = None
         self._normals = np.full(self.points.shape, np.nan)  # (H*W, 3)
 
@@ -395,6 +413,7 @@ def _associate(
     gate: float,
     cfg: FlowConfig,
     normals: bool = True,
+    src_chroma: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
     """Projective data association of the moved source points with frame 1's surface.
 
@@ -404,7 +423,8 @@ def _associate(
     the target point q (K, 3) and normal n (K, 3), the signed point-to-plane residual r = n . (T p - q)
     (K,) in metres, the footprint (K,) and gap |q - T p| (K,) in metres and ok (K,) bool. With
     ``normals=False`` (ranking many hypotheses cheaply) no normal is estimated: n is the moved source
-    normal and the normal check is skipped.
+    normal and the normal check is skipped. With ``src_chroma`` (K, 3) (:func:`chromaticity` of the
+    source pixels) and ``cfg.icp_chroma_tol``, pairs whose colours disagree are dropped too.
     """
     cam = target.camera
     h, w = cam.height, cam.width
@@ -421,13 +441,17 @@ def _associate(
     q = np.where(ok[:, None], target.points[pixel], moved)  # (K, 3); unpaired: the point itself
     footprint = np.abs(z) / cam.focal  # (K,) metres per pixel at each moved point
     gap = np.linalg.norm(q - moved, axis=-1)  # (K,)
+    moved_normals = src_normals @ rot.T  # (K, 3)
     ok &= gap <= gate * footprint
+    if src_chroma is not None and cfg.icp_chroma_tol is not None:
+        differ = np.linalg.norm(src_chroma - target.chroma[pixel], axis=-1) > cfg.icp_chroma_tol
+        ok &= ~differ  # NaN (a dark pixel on either side) compares False: passes
     normal = np.zeros_like(moved)
     if normals:
         normal[ok] = target.normals(pixel[ok])
-        ok &= np.sum(normal * (src_normals @ rot.T), axis=-1) >= cfg.icp_normal_cos
+        ok &= np.sum(normal * moved_normals, axis=-1) >= cfg.icp_normal_cos
     else:  # scoring only: the moved source normal stands in for the target's (no PCA per pixel)
-        normal[ok] = src_normals[ok] @ rot.T
+        normal[ok] = moved_normals[ok]
     residual = np.where(ok, np.sum(normal * (moved - q), axis=-1), 0.0)
     return {
         "moved": moved,
@@ -501,6 +525,7 @@ def refine_icp(
     target: _Target,
     initial: np.ndarray,
     cfg: FlowConfig = FlowConfig(),
+    src_chroma: np.ndarray | None = None,
 ) -> IcpResult:
     """Robust point-to-plane ICP of frame-0 points ``src`` (K, 3) against frame 1, from ``initial``.
 
@@ -517,7 +542,7 @@ def refine_icp(
     best = None
     for it in range(cfg.icp_iterations + 1):
         gate = _gate(it, cfg)
-        pairs = _associate(transform, src, src_normals, target, gate, cfg)
+        pairs = _associate(transform, src, src_normals, target, gate, cfg, src_chroma=src_chroma)
         # This iterate's cost at the final gate, from the same projection.
         tight = dict(pairs, ok=pairs["ok"] & (pairs["gap"] <= last * pairs["footprint"]))
         cost = _association_cost(tight, last)
@@ -542,6 +567,7 @@ def refine_motion(
     cfg: FlowConfig = FlowConfig(),
     anchor: np.ndarray | None = None,
     reach: float = np.inf,
+    hints: tuple[tuple[str, np.ndarray], ...] = (),
 ) -> IcpResult | None:
     """Depth refinement of a motion estimate ``initial`` (4, 4, camera frame) of the part ``region``.
 
@@ -550,7 +576,8 @@ def refine_motion(
     anyway, a wrong one may lead ICP astray where the identity would not) and the
     ``cfg.icp_hinge_starts`` best hinge hypotheses (:func:`hinge_hypotheses`: "hinge<j>"; a lid that
     lay on its base and opened 20 degrees pulls an ICP started at the identity onto the base it lay
-    on). The start of the lowest cost wins, but replaces the flow start only when lower by
+    on), and the caller's ``hints`` ((name, (4, 4)) pairs, e.g. the motion anticipated for a normal
+    part: ICP then tests that hypothesis against the frames). The start of the lowest cost wins, but replaces the flow start only when lower by
     ``cfg.icp_margin``. With ``anchor`` (3,) (the camera-frame point the cup holds) the results that
     move it farther than ``reach + cfg.reach_margin`` metres are out of the running unless all are;
     then the one that moves it least wins. Returns the winner with ``start`` and the region points'
@@ -570,7 +597,8 @@ def refine_motion(
     # Normals of the region points from all of frame 0's object pixels (a point at the part's edge
     # is fitted to its own surface by estimate_normals' radius).
     src_normals = estimate_normals(points0[valid0.reshape(-1)], src, camera)
-    target = _Target(frame1, camera)
+    src_chroma = chromaticity(frame0.rgb.reshape(-1, 3)[pixels], cfg.chroma_min_brightness)  # (K, 3)
+    target = _Target(frame1, camera, cfg.chroma_min_brightness)
     starts = [("flow", np.asarray(initial, np.float64))]
     if cfg.icp_multistart and not np.allclose(initial, np.eye(4), atol=1e-9):
         starts.append(("identity", np.eye(4)))
@@ -578,12 +606,17 @@ def refine_motion(
         hyps = hinge_hypotheses(src, cfg.icp_angles)  # (M, 4, 4)
         gate = cfg.icp_hypothesis_gate
         scores = [
-            _association_cost(_associate(t, src, src_normals, target, gate, cfg, normals=False), gate)
+            _association_cost(
+                _associate(t, src, src_normals, target, gate, cfg, normals=False, src_chroma=src_chroma), gate
+            )
             for t in hyps
         ]
         starts += [(f"hinge{j}", hyps[j]) for j in np.argsort(scores)[: cfg.icp_hinge_starts]]
+    starts += [(name, np.asarray(t, np.float64)) for name, t in hints]
     results = [
-        dataclasses.replace(refine_icp(src, src_normals, target, t, cfg), start=name, pixels=pixels)
+        dataclasses.replace(
+            refine_icp(src, src_normals, target, t, cfg, src_chroma), start=name, pixels=pixels
+        )
         for name, t in starts
     ]
     if anchor is not None:
@@ -645,6 +678,7 @@ def observed_motion_from_flow(
     cfg: FlowConfig = FlowConfig(),
     anchor: np.ndarray | None = None,
     reach: float = np.inf,
+    hints: tuple[tuple[str, np.ndarray], ...] = (),
 ) -> ObservedMotion:
     """:func:`observed_motion` with given forward (H, W, 2) and backward (H, W, 2) flows in pixels."""
     h, w = forward.shape[:2]
@@ -668,7 +702,7 @@ def observed_motion_from_flow(
         # measured by depth; without one there is no region to refine.
         if mask is None or not cfg.icp:
             return still
-        return _refined(frame0, frame1, camera, mask, still, cfg, anchor, reach)
+        return _refined(frame0, frame1, camera, mask, still, cfg, anchor, reach, hints)
     if n > cfg.max_correspondences:
         keep = np.sort(rng.choice(n, cfg.max_correspondences, replace=False))
         c = {k: v[keep] for k, v in c.items()}
@@ -691,7 +725,7 @@ def observed_motion_from_flow(
         return motion
     # The region ICP moves: the mask, else the pixels whose flow supports the estimate (the moving part).
     region = motion.inliers if mask is None else mask
-    return _refined(frame0, frame1, camera, region, motion, cfg, anchor, reach)
+    return _refined(frame0, frame1, camera, region, motion, cfg, anchor, reach, hints)
 
 
 def _refined(
@@ -703,13 +737,14 @@ def _refined(
     cfg: FlowConfig,
     anchor: np.ndarray | None = None,
     reach: float = np.inf,
+    hints: tuple[tuple[str, np.ndarray], ...] = (),
 ) -> ObservedMotion:
     """``motion`` refined by :func:`refine_motion` over ``region`` (H, W); unchanged where it cannot run.
 
     The refined motion's ``inliers`` are the region pixels ICP paired at its final gate (the flow's
     correspondence counts are kept); ``moved`` becomes True (depth measured the region).
     """
-    result = refine_motion(frame0, frame1, camera, region, motion.transform, cfg, anchor, reach)
+    result = refine_motion(frame0, frame1, camera, region, motion.transform, cfg, anchor, reach, hints)
     if result is None:
         return motion
     image = np.zeros(region.size, bool)
@@ -733,6 +768,7 @@ def observed_motion(
     cfg: FlowConfig = FlowConfig(),
     anchor: np.ndarray | None = None,
     reach: float = np.inf,
+    hints: tuple[tuple[str, np.ndarray], ...] = (),
 ) -> ObservedMotion:
     """Rigid motion of the moving region between two frames of the same camera (paper, section 3.4).
 
@@ -741,10 +777,13 @@ def observed_motion(
     (e.g. the predicted part); without it, pixels moving more than ``cfg.min_flow`` are used.
     ``anchor`` (3,): the frame-0 camera-frame point the suction cup holds, which the action can move
     by at most ``reach`` metres (its pull distance; :func:`refine_motion` adds ``cfg.reach_margin``).
+    ``hints``: further (name, (4, 4)) starts of the depth refinement (:func:`refine_motion`).
     """
     forward = optical_flow(frame0.rgb, frame1.rgb, cfg.preset, cfg.finest_scale)
     backward = optical_flow(frame1.rgb, frame0.rgb, cfg.preset, cfg.finest_scale)
-    return observed_motion_from_flow(frame0, frame1, forward, backward, camera, mask, cfg, anchor, reach)
+    return observed_motion_from_flow(
+        frame0, frame1, forward, backward, camera, mask, cfg, anchor, reach, hints
+    )
 
 
 def true_motion(
