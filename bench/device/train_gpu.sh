@@ -1,17 +1,23 @@
 # One device call: train the motion prior (gpu preset) inside a time budget, export the bundle.
 # RESUME=1 continues the run in runs/gpu (carried back from an earlier call) instead of starting one.
+# EXTRA: more train.py flags (e.g. EXTRA="--size small --points 512"); BENCH=1 first times the
+# backbone's gradient variants (bench/backbone_step.py, about a minute) and takes that from the budget.
 set -x
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
 R=$OUT/r; mkdir -p $R
 T0=$(date +%s)
+if [ -n "$BENCH" ]; then
+  timeout 150 python bench/backbone_step.py --variants scatter gather --steps 5 --json $R/backbone.json > $R/backbone.log 2>&1; echo "backbone rc $?"; tail -9 $R/backbone.log
+  BUDGET=$(( ${BUDGET:-530} - ($(date +%s) - T0) ))
+fi
 RES=""; if [ -n "$RESUME" ] && [ -d runs/gpu ]; then RES="--resume"; fi
-timeout -s TERM $(( ${BUDGET:-530} + 30 )) python train.py --preset gpu $RES --out runs/gpu --time-budget ${BUDGET:-530} --log-every 25 --validate-every 500 --checkpoint-every 1000 --no-progress > $R/train.log 2>&1
+timeout -s TERM $(( ${BUDGET:-530} + 30 )) python train.py --preset gpu $EXTRA $RES --out runs/gpu --time-budget ${BUDGET:-530} --log-every 25 --validate-every 500 --checkpoint-every 1000 --no-progress > $R/train.log 2>&1
 RC=$?; echo "train rc $RC after $(( $(date +%s) - T0 )) s"
 if [ $RC -ne 0 ] && [ -z "$RES" ] && [ $(( $(date +%s) - T0 )) -lt 240 ]; then
   tail -30 $R/train.log
   LEFT=$(( 540 - ($(date +%s) - T0) ))
   rm -rf runs/gpu
-  timeout -s TERM $((LEFT + 15)) python train.py --preset gpu --states 32 --out runs/gpu --time-budget $LEFT --log-every 25 --validate-every 500 --checkpoint-every 1000 --no-progress > $R/train_retry.log 2>&1
+  timeout -s TERM $((LEFT + 15)) python train.py --preset gpu $EXTRA --states 32 --out runs/gpu --time-budget $LEFT --log-every 25 --validate-every 500 --checkpoint-every 1000 --no-progress > $R/train_retry.log 2>&1
   echo "retry rc $?"; tail -5 $R/train_retry.log
 fi
 tail -12 $R/train.log
