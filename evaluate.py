@@ -26,6 +26,7 @@ Without --bench, the older random-action mode: ASR of random actions on converte
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 from pathlib import Path
@@ -89,6 +90,19 @@ def _parser() -> argparse.ArgumentParser:
         "flow supports the dominant motion (default tracked)",
     )
     ap.add_argument(
+        "--no-anticipated-start",
+        action="store_true",
+        help="do not give each action's anticipated motion to the observed-motion estimate as one more "
+        "ICP start (by default it is tested against the frames and wins only where it fits them better)",
+    )
+    ap.add_argument(
+        "--hint-margin",
+        type=float,
+        default=None,
+        help="squared pixel footprints by which the anticipated start's ICP cost may exceed the flow "
+        "start's and still win (FlowConfig.hint_margin; default %(default)s = the config's)",
+    )
+    ap.add_argument(
         "--frames-per-action",
         type=int,
         default=1,
@@ -147,6 +161,11 @@ def main(argv: list[str] | None = None) -> int:
     methods = list(evaluation.COMPARED) if args.method == "all" else [args.method]
     networks = {"where2act": args.where2act, "classifier": args.classifier, "motion_prior": args.checkpoint}
     summaries, errors = {}, 0
+    from mjx_iad.observe.flow import FlowConfig
+
+    flow_config = FlowConfig()
+    if args.hint_margin is not None:
+        flow_config = dataclasses.replace(flow_config, hint_margin=args.hint_margin)
     for method in methods:
         try:
             from mjx_iad.execution import ExecutionConfig
@@ -155,6 +174,8 @@ def main(argv: list[str] | None = None) -> int:
                 method=method,
                 observed=args.observed,
                 flow_region=args.flow_region,
+                anticipated_start=not args.no_anticipated_start,
+                flow=flow_config,
                 seed=args.seed,
                 video=args.video,
                 figures=not args.no_figures,

@@ -88,6 +88,10 @@ class FlowConfig:
     # Another start replaces the flow start only if its cost is lower by this much (squared footprints):
     # where depth cannot tell (a round knob turning, a lid lifted off a round pot) the image decides.
     icp_margin: float = 0.1
+    # A hint's result (refine_motion's ``hints``: the anticipated motion in the AD loop) replaces the
+    # flow start where its cost is lower by -hint_margin; positive values make the hypothesis the
+    # incumbent (kept unless the frames favour another start by that much).
+    hint_margin: float = -0.1
     icp_points: int = 2000  # frame-0 region points the ICP moves (seeded subset of the region's pixels)
     icp_iterations: int = 20  # Gauss-Newton steps per start (fewer when a step moves < 1e-5 m)
     # Association gate in pixel footprints (z / focal at each point, as inlier_pixels): a pair farther
@@ -577,7 +581,7 @@ def refine_motion(
     ``cfg.icp_hinge_starts`` best hinge hypotheses (:func:`hinge_hypotheses`: "hinge<j>"; a lid that
     lay on its base and opened 20 degrees pulls an ICP started at the identity onto the base it lay
     on), and the caller's ``hints`` ((name, (4, 4)) pairs, e.g. the motion anticipated for a normal
-    part: ICP then tests that hypothesis against the frames). The start of the lowest cost wins, but replaces the flow start only when lower by
+    part: ICP then tests that hypothesis against the frames; ``cfg.hint_margin``). The start of the lowest cost wins, but replaces the flow start only when lower by
     ``cfg.icp_margin``. With ``anchor`` (3,) (the camera-frame point the cup holds) the results that
     move it farther than ``reach + cfg.reach_margin`` metres are out of the running unless all are;
     then the one that moves it least wins. Returns the winner with ``start`` and the region points'
@@ -619,16 +623,23 @@ def refine_motion(
         )
         for name, t in starts
     ]
+    flow_result, hinted = results[0], {name for name, _ in hints}
     if anchor is not None:
         moved = [anchor_displacement(r.transform, anchor) for r in results]
         within = [r for r, m in zip(results, moved, strict=True) if m <= reach + cfg.reach_margin]
         if not within:
             return results[int(np.argmin(moved))]
-        if within[0] is not results[0]:  # the flow start broke the reach: the best start that respects it
-            return min(within, key=lambda r: r.cost)
         results = within
-    best = min(results[1:], key=lambda r: r.cost, default=None)
-    return best if best is not None and best.cost < results[0].cost - cfg.icp_margin else results[0]
+    # The flow start is the incumbent: another start must beat it by icp_margin, a hint (the normal
+    # hypothesis) by -hint_margin; when the flow start broke the reach, the others compete as they are.
+    margin = cfg.icp_margin if results[0] is flow_result else 0.0
+
+    def biased(r: IcpResult) -> float:
+        if r is flow_result:
+            return r.cost
+        return r.cost - cfg.hint_margin if r.start in hinted else r.cost + margin
+
+    return min(results, key=biased)
 
 
 def anchor_displacement(transform: np.ndarray, anchor: np.ndarray) -> float:
