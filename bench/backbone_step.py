@@ -68,6 +68,9 @@ def main(argv: list[str] | None = None) -> int:
         default=["scatter", "gather", "gather-depthwise"],
         help="GRADIENTS[-depthwise]: BackboneConfig.gradients, and the depthwise CPE if suffixed",
     )
+    ap.add_argument(
+        "--no-forward", action="store_true", help="time forward + backward only (half the compiles)"
+    )
     ap.add_argument("--json", default=None, help="also write the rows here")
     args = ap.parse_args(argv)
 
@@ -102,10 +105,13 @@ def main(argv: list[str] | None = None) -> int:
 
         forward = jax.jit(loss)
         backward = jax.jit(jax.grad(loss))
-        for name, fn in (("forward", forward), ("forward + backward", backward)):
+        passes = [("forward + backward", backward)]
+        if not args.no_forward:
+            passes.insert(0, ("forward", forward))
+        for name, fn in passes:
             first, per = timed(fn, (params, xyz, features), args.steps)
             rows.append({"variant": variant, "pass": name, "ms": per * 1e3, "compile_s": first})
-        print(rows[-2], rows[-1], flush=True)
+            print(rows[-1], flush=True)
 
     device = jax.devices()[0].device_kind
     print(

@@ -7,7 +7,7 @@ nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
 R=$OUT/r; mkdir -p $R
 T0=$(date +%s)
 if [ -n "$BENCH" ]; then
-  timeout 150 python bench/backbone_step.py --variants scatter gather --steps 5 --json $R/backbone.json > $R/backbone.log 2>&1; echo "backbone rc $?"; tail -9 $R/backbone.log
+  timeout 150 python bench/backbone_step.py --variants gather scatter --no-forward --steps 5 --json $R/backbone.json > $R/backbone.log 2>&1; echo "backbone rc $?"; tail -9 $R/backbone.log
   BUDGET=$(( ${BUDGET:-530} - ($(date +%s) - T0) ))
 fi
 RES=""; if [ -n "$RESUME" ] && [ -d runs/gpu ]; then RES="--resume"; fi
