@@ -387,23 +387,11 @@ def test_gather_only_transposes_equal_autodiffs_scatters():
         atol=1e-5,
     )
 
-    np.testing.assert_allclose(gathers.cell_mean(x, nb), grid.cell_mean(x, nb), atol=1e-5)
-    np.testing.assert_allclose(
-        _plain_vjp(lambda v: gathers.cell_mean(v, nb), x, g),
-        _plain_vjp(lambda v: grid.cell_mean(v, nb), x, g),
-    )
-    np.testing.assert_array_equal(gathers.cell_broadcast(x, nb), x[nb.cell])
-    np.testing.assert_allclose(
-        _plain_vjp(lambda v: gathers.cell_broadcast(v, nb), x, g),
-        _plain_vjp(lambda v: v[nb.cell], x, g),
-        atol=1e-5,
-    )
-
     # The cell-level neighbour map is the point-level one of any of the cell's points.
     np.testing.assert_array_equal(np.asarray(nb.cell_neighbours)[np.asarray(nb.cell)], nb.neighbours)
     np.testing.assert_array_equal(np.asarray(nb.cell_valid)[np.asarray(nb.cell)], nb.valid)
     assert not np.asarray(nb.cell_valid)[len(np.unique(cells_xyz, axis=0)) :].any()  # unused ids
-    mean = gathers.cell_mean(x, nb)
+    mean = grid.cell_mean(x, nb)
     g27 = jnp.asarray(rng.normal(size=(256, 27, 5)).astype(np.float32))
     plain = lambda v: v[nb.cell_neighbours] * nb.cell_valid[..., None]  # noqa: E731
     np.testing.assert_array_equal(

@@ -142,7 +142,7 @@ class Cpe(nn.Module):
             mean = jax.vmap(grid.cell_mean)(x, cells)  # (B, M, C) per cell id
             around = gather_points(mean, cells.neighbours) * cells.valid[..., None].astype(dtype)
         else:  # per cell id, broadcast to the points after the convolution
-            mean = jax.vmap(gathers.cell_mean)(x, cells)  # (B, M, C) per cell id
+            mean = jax.vmap(grid.cell_mean)(x, cells)  # (B, M, C) per cell id
             around = jax.vmap(gathers.stencil_gather)(mean, cells.cell_neighbours, cells.cell_valid)
         # around: (B, M, 27, C), per point ("scatter") or per cell id ("gather")
         if self.kind == "sparse_conv":
@@ -156,7 +156,7 @@ class Cpe(nn.Module):
             kernel = self.param("kernel", init, (offsets, self.channels), jnp.float32)
             y = jnp.einsum("bmkc,kc->bmc", around, kernel.astype(dtype))
         if self.gradients != "scatter":
-            y = jax.vmap(gathers.cell_broadcast)(y, cells)  # (B, M, C) per point
+            y = gather_points(y, cells.cell)  # (B, M, C) per point
         y = y + self.param("bias", nn.initializers.zeros, (self.channels,), jnp.float32).astype(dtype)
         y = nn.Dense(self.channels, dtype=dtype, name="linear")(y)
         return nn.LayerNorm(dtype=dtype, name="norm")(y)

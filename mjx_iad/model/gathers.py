@@ -10,22 +10,21 @@ structure that makes its transpose a gather too:
 - a permutation's transpose is its inverse permutation;
 - a run broadcast (coarse point -> the ``stride`` fine points of its run) transposes to a sum over
   each run of the points in run order;
-- a cell broadcast (cell -> its points) transposes to a per-cell sum: a segmented float32 prefix sum
-  along the points sorted by cell, read at each cell's last point;
 - the neighbour map is symmetric: if cell c' is cell c's neighbour at stencil offset k, then c is c''s
   neighbour at the opposite offset 26 - k, so the transpose gathers the cotangent rows of the
   neighbours at the mirrored offsets.
 
-Every function takes one cloud (vmap for batches) and matches the autodiff of the plain gather to
-rounding (``tests/test_model.py``). Index arguments get no cotangent.
+The cell means themselves stay one float32 scatter-add of the points into their cells
+(:func:`mjx_iad.model.grid.cell_mean`), whose transpose is already a gather, and its broadcast back to
+the points one gather: one writer per point, not 27. Every function takes one cloud (vmap for
+batches) and matches the autodiff of the plain gather to rounding (``tests/test_model.py``). Index
+arguments get no cotangent.
 """
 
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-
-from mjx_iad.model import grid
 
 
 @jax.custom_vjp
@@ -64,66 +63,6 @@ def _run_broadcast_bwd(residuals, g):
 
 
 run_broadcast.defvjp(_run_broadcast_fwd, _run_broadcast_bwd)
-
-
-def _segmented_add(a, b):
-    """Combine of a segmented prefix sum: (starts-a-segment, value) pairs; a start resets the sum."""
-    start_a, value_a = a
-    start_b, value_b = b
-    return start_a | start_b, jnp.where(start_b[..., None], value_b, value_a + value_b)
-
-
-def _cell_sum(x: jax.Array, cells: grid.Neighbourhood) -> jax.Array:
-    """(M, C) per-point values -> (M, C) their sum per cell id (0 for unused ids).
-
-    A segmented prefix sum (float32) along the points sorted by cell, read at each cell's last point:
-    every partial sum stays within one cell, so the rounding is that of the cell's own sum.
-    """
-    m = x.shape[0]
-    sorted_x = x[cells.order].astype(jnp.float32)  # (M, C)
-    sorted_cell = cells.cell[cells.order]  # (M,) non-decreasing
-    starts = jnp.concatenate([jnp.ones(1, bool), sorted_cell[1:] != sorted_cell[:-1]])  # (M,) a cell's first
-    _, running = jax.lax.associative_scan(_segmented_add, (starts, sorted_x))
-    last = jnp.clip(cells.end - 1, 0, m - 1)
-    used = (cells.end > cells.start)[:, None]
-    return jnp.where(used, running[last], 0.0).astype(x.dtype)
-
-
-@jax.custom_vjp
-def cell_sum(x: jax.Array, cells: grid.Neighbourhood) -> jax.Array:
-    """(M, C) per-point features -> (M, C) the sum of each cell id's points (0 for unused ids)."""
-    return _cell_sum(x, cells)
-
-
-def _cell_sum_fwd(x, cells):
-    return _cell_sum(x, cells), cells
-
-
-def _cell_sum_bwd(cells, g):
-    return cell_broadcast(g, cells), None
-
-
-@jax.custom_vjp
-def cell_broadcast(y: jax.Array, cells: grid.Neighbourhood) -> jax.Array:
-    """(M, C) per-cell-id values -> (M, C) per point: y[cell]."""
-    return y[cells.cell]
-
-
-def _cell_broadcast_fwd(y, cells):
-    return y[cells.cell], cells
-
-
-def _cell_broadcast_bwd(cells, g):
-    return cell_sum(g, cells), None
-
-
-cell_sum.defvjp(_cell_sum_fwd, _cell_sum_bwd)
-cell_broadcast.defvjp(_cell_broadcast_fwd, _cell_broadcast_bwd)
-
-
-def cell_mean(x: jax.Array, cells: grid.Neighbourhood) -> jax.Array:
-    """(M, C) per-point features -> (M, C) mean of each cell id (0 for unused ids); as grid.cell_mean."""
-    return cell_sum(x, cells) / jnp.maximum(cells.count, 1.0)[:, None].astype(x.dtype)
 
 
 def _stencil_gather(values, neighbours, valid):

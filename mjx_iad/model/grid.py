@@ -40,9 +40,6 @@ class Neighbourhood:
     count: jax.Array  # (N,) float32 points per cell id (0 for unused ids)
     neighbours: jax.Array  # (N, 27) int32 cell id of each stencil offset (0 where absent)
     valid: jax.Array  # (N, 27) bool the neighbouring cell holds points
-    order: jax.Array  # (N,) int32 the points sorted by cell (stable): cell id c holds order[start[c]:end[c]]
-    start: jax.Array  # (N,) int32 first sorted position of each cell id (N for unused ids)
-    end: jax.Array  # (N,) int32 one past its last (N for unused ids)
     cell_neighbours: jax.Array  # (N, 27) int32 the neighbour map per cell id (its points share it)
     cell_valid: jax.Array  # (N, 27) bool per cell id (False for unused ids)
 
@@ -71,18 +68,14 @@ def neighbourhood(grid: jax.Array, depth: int) -> Neighbourhood:
     neighbours = jnp.where(valid, sorted_cell[at], 0)
 
     ids = jnp.arange(n, dtype=jnp.int32)
-    start = jnp.searchsorted(sorted_cell, ids, side="left").astype(jnp.int32)  # N past the last cell
-    end = jnp.searchsorted(sorted_cell, ids, side="right").astype(jnp.int32)
-    used = start < end
+    start = jnp.searchsorted(sorted_cell, ids, side="left")  # (N,) first sorted point; N past the last cell
+    used = start < n
     first_point = order[jnp.minimum(start, n - 1)]  # (N,) a point of each cell id: its neighbour row
     return Neighbourhood(
         cell=cell,
         count=count,
         neighbours=neighbours,
         valid=valid,
-        order=order.astype(jnp.int32),
-        start=start,
-        end=end,
         cell_neighbours=jnp.where(used[:, None], neighbours[first_point], 0),
         cell_valid=used[:, None] & valid[first_point],
     )
@@ -90,8 +83,9 @@ def neighbourhood(grid: jax.Array, depth: int) -> Neighbourhood:
 
 def cell_mean(features: jax.Array, cells: Neighbourhood) -> jax.Array:
     """(N, C) per-point features -> (N, C) mean feature of each cell id (0 for unused ids)."""
-    total = jnp.zeros_like(features).at[cells.cell].add(features)
-    return total / jnp.maximum(cells.count, 1.0)[:, None].astype(features.dtype)
+    # float32 accumulation: exact enough in bfloat16 compute, and native atomics on a GPU
+    total = jnp.zeros(features.shape, jnp.float32).at[cells.cell].add(features.astype(jnp.float32))
+    return (total / jnp.maximum(cells.count, 1.0)[:, None]).astype(features.dtype)
 
 
 @struct.dataclass
