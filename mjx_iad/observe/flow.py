@@ -89,9 +89,10 @@ class FlowConfig:
     # where depth cannot tell (a round knob turning, a lid lifted off a round pot) the image decides.
     icp_margin: float = 0.1
     # A hint's result (refine_motion's ``hints``: the anticipated motion in the AD loop) replaces the
-    # flow start where its cost is lower by -hint_margin; positive values make the hypothesis the
-    # incumbent (kept unless the frames favour another start by that much).
-    hint_margin: float = -0.1
+    # flow start unless its cost is higher by more than hint_margin (squared footprints): the normal
+    # hypothesis is kept unless the frames favour another start by that much. Measured on the paper
+    # benchmark (docs/evaluation.md): oracle + flow 79.7 / 74.2 AUROC at -0.1, 82.8 / 76.0 at 0.3.
+    hint_margin: float = 0.3
     icp_points: int = 2000  # frame-0 region points the ICP moves (seeded subset of the region's pixels)
     icp_iterations: int = 20  # Gauss-Newton steps per start (fewer when a step moves < 1e-5 m)
     # Association gate in pixel footprints (z / focal at each point, as inlier_pixels): a pair farther
