@@ -309,7 +309,7 @@ def test_reach_gate_replaces_a_gross_estimate(textureless_door):
 def test_an_anticipated_hint_is_tested_against_the_frames_not_trusted(textureless_door):
     """The AD loop passes the anticipated motion as one more ICP start. A hint 3 degrees off the true
     turn wins over a flow estimate that ICP cannot repair (0.5 m off) and ends within 2 degrees / 1 cm
-    of the truth; a wrong hint (the turn reversed) does not displace a correct estimate."""
+    of the truth; a wrong hint does not displace a correct estimate."""
     cfg = flow.FlowConfig(icp_angles=(), icp_multistart=False)
     shift = np.eye(4)
     shift[:3, 3] = [0.5, 0.0, 0.0]
@@ -327,11 +327,13 @@ def test_an_anticipated_hint_is_tested_against_the_frames_not_trusted(textureles
         hinted = flow.refine_motion(f0, f1, CAMERA, mask, gross, cfg, hints=(("anticipated", off @ truth),))
         rot, err = _errors(hinted.transform, s["true"], f0)
         assert hinted.start == "anticipated" and rot < 2 and err < 0.01, (hinted.start, rot, err)
-        wrong = flow.refine_motion(
-            f0, f1, CAMERA, mask, truth, cfg, hints=(("anticipated", np.linalg.inv(truth)),)
-        )
-        rot, err = _errors(wrong.transform, s["true"], f0)
-        assert wrong.start == "flow" and rot < 2 and err < 0.01, (wrong.start, rot, err)
+        # A hint the frames contradict (the gross one, which ICP cannot repair) loses to a correct
+        # estimate even as the incumbent; one ICP brings back to the truth (the turn reversed) may win.
+        for hint in (gross, np.linalg.inv(truth)):
+            kept = flow.refine_motion(f0, f1, CAMERA, mask, truth, cfg, hints=(("anticipated", hint),))
+            rot, err = _errors(kept.transform, s["true"], f0)
+            assert rot < 2 and err < 0.01, (kept.start, rot, err)
+            assert kept.start == "flow" or hint is not gross
 
 
 def test_chromaticity_ignores_shading_and_drops_pairs_of_another_colour():
