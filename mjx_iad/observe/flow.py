@@ -107,6 +107,10 @@ class FlowConfig:
     # slide and spin) are not updated: the start's value holds there.
     icp_rank_tol: float = 1e-3
     icp_min_points: int = 50  # fewer valid region points: no refinement
+    # The association gate widens by 1 / |cos incidence| (floored at this) for surfaces seen at a grazing
+    # angle; 1.0: no widening (the default, as measured in docs/evaluation.md). On the paper benchmark,
+    # oracle + flow: 82.8 / 76.0 at 1.0, 84.4 / 75.7 at 0.2 (Laptop 56 -> 72).
+    icp_slant_floor: float = 1.0
     # Colour consistency of ICP pairs: a pair whose chromaticities (rgb / (r + g + b), invariant to
     # the shading change of a turned surface) differ by more than this (L2) is no pair: depth alone
     # cannot tell a lid from the base it lay on. Pixels darker than chroma_min_brightness (mean of
@@ -447,7 +451,12 @@ def _associate(
     footprint = np.abs(z) / cam.focal  # (K,) metres per pixel at each moved point
     gap = np.linalg.norm(q - moved, axis=-1)  # (K,)
     moved_normals = src_normals @ rot.T  # (K, 3)
-    ok &= gap <= gate * footprint
+    # A surface seen at a grazing angle steps in depth by footprint / cos(incidence) per pixel: the
+    # gap may grow as much (floored at cfg.icp_slant_floor; 1.0: no allowance).
+    ray = moved / np.maximum(np.linalg.norm(moved, axis=-1, keepdims=True), 1e-9)
+    slant = np.maximum(np.abs(np.sum(moved_normals * ray, axis=-1)), cfg.icp_slant_floor)  # (K,)
+    footprint_gate = footprint / slant
+    ok &= gap <= gate * footprint_gate
     if src_chroma is not None and cfg.icp_chroma_tol is not None:
         differ = np.linalg.norm(src_chroma - target.chroma[pixel], axis=-1) > cfg.icp_chroma_tol
         ok &= ~differ  # NaN (a dark pixel on either side) compares False: passes
@@ -465,6 +474,7 @@ def _associate(
         "residual": residual,
         "footprint": footprint,
         "gap": gap,
+        "gap_scale": footprint_gate,
         "ok": ok,
     }
 
@@ -549,7 +559,7 @@ def refine_icp(
         gate = _gate(it, cfg)
         pairs = _associate(transform, src, src_normals, target, gate, cfg, src_chroma=src_chroma)
         # This iterate's cost at the final gate, from the same projection.
-        tight = dict(pairs, ok=pairs["ok"] & (pairs["gap"] <= last * pairs["footprint"]))
+        tight = dict(pairs, ok=pairs["ok"] & (pairs["gap"] <= last * pairs["gap_scale"]))
         cost = _association_cost(tight, last)
         if best is None or cost < best.cost:
             best = IcpResult(transform, cost, tight["ok"], it)
