@@ -93,7 +93,8 @@ def _parser() -> argparse.ArgumentParser:
         "--no-anticipated-start",
         action="store_true",
         help="do not give each action's anticipated motion to the observed-motion estimate as one more "
-        "ICP start (by default it is tested against the frames and wins only where it fits them better)",
+        "ICP start (by default it is tested against the frames and kept unless another start fits them "
+        "better by --hint-margin)",
     )
     ap.add_argument(
         "--hint-margin",

@@ -81,8 +81,8 @@ class LoopConfig:
     baseline: BaselineConfig = field(default_factory=BaselineConfig)  # A-E: budget and action sampling
     flow_region: str = "tracked"  # "tracked" (the part's points moved by its observed motion) | "moving"
     # The anticipated motion of each action is one more start of the observed-motion depth refinement:
-    # ICP tests the normal hypothesis against the frames, and it wins only where it explains frame 1's
-    # depth better than the flow estimate by FlowConfig.icp_margin (docs/evaluation.md).
+    # ICP tests the normal hypothesis against the frames, and it is kept unless another start explains
+    # frame 1's depth better by FlowConfig.hint_margin (docs/evaluation.md).
     anticipated_start: bool = True
     cloud_points: int = 4096  # S_0 size for the twin methods (ours uses the prior's training N)
     trajectory_points: int = 512  # part points whose trajectories are compared (seeded subset)

@@ -598,6 +598,10 @@ def test_config_json_round_trip_and_clear_errors():
         BackboneConfig(encoder_heads=(3, 4, 8, 16))
     with pytest.raises(InputError, match="cuDNN"):
         BackboneConfig(attention="cudnn")
+    with pytest.raises(InputError, match="BackboneConfig.gradients.*gather, scatter"):
+        BackboneConfig(gradients="autodiff")
+    # A bundle written before the field existed loads with the default.
+    assert BackboneConfig.from_dict({"grid_size": 0.05}).gradients == "gather"
     with pytest.raises(InputError, match="multiple of 16"):
         jax.eval_shape(
             lambda x, f: PointTransformer(CONFIG.backbone).init(jax.random.PRNGKey(0), x, f),

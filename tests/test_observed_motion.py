@@ -357,7 +357,7 @@ def test_chromaticity_ignores_shading_and_drops_pairs_of_another_colour():
         r_wc=np.eye(3),
         eye=np.zeros(3),
     )
-    target = flow._Target(frame, CAMERA)
+    target = flow._Target(frame, CAMERA, flow.FlowConfig().chroma_min_brightness)
     src = backproject(depth, CAMERA).reshape(-1, 3)[::97][:200]  # (K, 3) on the plane z = 5
     normals = np.tile([0.0, 0.0, -1.0], (len(src), 1))
     cfg = flow.FlowConfig()

@@ -138,11 +138,10 @@ class Cpe(nn.Module):
     def __call__(self, x: jax.Array, cells: grid.Neighbourhood) -> jax.Array:
         dtype = compute_dtype(self.dtype)
         offsets = grid.STENCIL.shape[0]
+        mean = jax.vmap(grid.cell_mean)(x, cells)  # (B, M, C) per cell id
         if self.gradients == "scatter":  # per point, autodiff's transposes (the reference)
-            mean = jax.vmap(grid.cell_mean)(x, cells)  # (B, M, C) per cell id
             around = gather_points(mean, cells.neighbours) * cells.valid[..., None].astype(dtype)
         else:  # per cell id, broadcast to the points after the convolution
-            mean = jax.vmap(grid.cell_mean)(x, cells)  # (B, M, C) per cell id
             around = jax.vmap(gathers.stencil_gather)(mean, cells.cell_neighbours, cells.cell_valid)
         # around: (B, M, 27, C), per point ("scatter") or per cell id ("gather")
         if self.kind == "sparse_conv":

@@ -394,7 +394,7 @@ class _Target:
     the object's tens of thousands), and are cached across iterations and starts.
     """
 
-    def __init__(self, frame: Frame, camera: CameraConfig, min_brightness: float = 0.08):
+    def __init__(self, frame: Frame, camera: CameraConfig, min_brightness: float):
         self.camera = camera
         self.points = backproject(frame.depth, camera).reshape(-1, 3)  # (H*W, 3) camera frame, metres
         self.valid = (np.isfinite(frame.depth) & (frame.body >= 0)).reshape(-1)  # (H*W,) object pixels
@@ -592,8 +592,9 @@ def refine_motion(
     ``cfg.icp_hinge_starts`` best hinge hypotheses (:func:`hinge_hypotheses`: "hinge<j>"; a lid that
     lay on its base and opened 20 degrees pulls an ICP started at the identity onto the base it lay
     on), and the caller's ``hints`` ((name, (4, 4)) pairs, e.g. the motion anticipated for a normal
-    part: ICP then tests that hypothesis against the frames; ``cfg.hint_margin``). The start of the lowest cost wins, but replaces the flow start only when lower by
-    ``cfg.icp_margin``. With ``anchor`` (3,) (the camera-frame point the cup holds) the results that
+    part: ICP then tests that hypothesis against the frames). The flow start is the incumbent: another
+    start replaces it only when lower by ``cfg.icp_margin``, a hint unless higher by more than
+    ``cfg.hint_margin``. With ``anchor`` (3,) (the camera-frame point the cup holds) the results that
     move it farther than ``reach + cfg.reach_margin`` metres are out of the running unless all are;
     then the one that moves it least wins. Returns the winner with ``start`` and the region points'
     ``pixels``.
@@ -634,21 +635,23 @@ def refine_motion(
         )
         for name, t in starts
     ]
-    flow_result, hinted = results[0], {name for name, _ in hints}
+    flow_result = results[0]
+    hinted = {id(r) for r in results[len(results) - len(hints) :]}  # the hints' results come last
     if anchor is not None:
         moved = [anchor_displacement(r.transform, anchor) for r in results]
         within = [r for r, m in zip(results, moved, strict=True) if m <= reach + cfg.reach_margin]
         if not within:
             return results[int(np.argmin(moved))]
         results = within
-    # The flow start is the incumbent: another start must beat it by icp_margin, a hint (the normal
-    # hypothesis) by -hint_margin; when the flow start broke the reach, the others compete as they are.
+    # The flow start is the incumbent: another start must beat it by icp_margin, while a hint (the normal
+    # hypothesis) wins unless worse by more than hint_margin; when the flow start broke the reach, the
+    # other starts compete on their costs alone.
     margin = cfg.icp_margin if results[0] is flow_result else 0.0
 
     def biased(r: IcpResult) -> float:
         if r is flow_result:
             return r.cost
-        return r.cost - cfg.hint_margin if r.start in hinted else r.cost + margin
+        return r.cost - cfg.hint_margin if id(r) in hinted else r.cost + margin
 
     return min(results, key=biased)
 
