@@ -104,6 +104,20 @@ def _parser() -> argparse.ArgumentParser:
         "start's and still win (FlowConfig.hint_margin; default %(default)s = the config's)",
     )
     ap.add_argument(
+        "--temperature",
+        type=float,
+        default=None,
+        help="lambda_T of the action choice softmax(Omega / lambda_T) (paper Eq. 8; default "
+        "AnticipationConfig.temperature)",
+    )
+    ap.add_argument(
+        "--min-movability",
+        type=float,
+        default=None,
+        help="candidates predicted to move less than this Omega are dropped before the choice (default "
+        "AnticipationConfig.min_movability)",
+    )
+    ap.add_argument(
         "--frames-per-action",
         type=int,
         default=1,
@@ -167,6 +181,15 @@ def main(argv: list[str] | None = None) -> int:
     flow_config = FlowConfig()
     if args.hint_margin is not None:
         flow_config = dataclasses.replace(flow_config, hint_margin=args.hint_margin)
+    from mjx_iad.anticipation import AnticipationConfig
+
+    anticipation = AnticipationConfig()
+    for name in ("temperature", "min_movability"):
+        value = getattr(args, name)
+        if value is not None:
+            if value < 0 or (name == "temperature" and value == 0):
+                ap.error(f"--{name.replace('_', '-')} must be positive (got {value})")
+            anticipation = dataclasses.replace(anticipation, **{name: value})
     for method in methods:
         try:
             from mjx_iad.execution import ExecutionConfig
@@ -177,6 +200,7 @@ def main(argv: list[str] | None = None) -> int:
                 flow_region=args.flow_region,
                 anticipated_start=not args.no_anticipated_start,
                 flow=flow_config,
+                anticipation=anticipation,
                 seed=args.seed,
                 video=args.video,
                 figures=not args.no_figures,

@@ -365,8 +365,22 @@ def test_cli_help_lists_every_flag(capsys):
         "--batch",
         "--seed",
         "--frames-per-action",
+        "--temperature",
+        "--min-movability",
     ):
         assert flag in text
+
+
+@pytest.mark.parametrize(
+    "args", [["--temperature", "0"], ["--temperature", "-1"], ["--min-movability", "-0.1"]]
+)
+def test_cli_refuses_bad_anticipation_values(args, tmp_path, capsys):
+    import evaluate
+
+    with pytest.raises(SystemExit) as e:
+        evaluate.main(["--bench", str(tmp_path), *args])
+    assert e.value.code == 2
+    assert args[0] in capsys.readouterr().err
 
 
 def test_lever_band_picks_the_middle_quantiles_and_is_never_empty():
