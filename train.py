@@ -97,6 +97,18 @@ def build_parser() -> argparse.ArgumentParser:
         help="allow --objects of the 10 test categories (they are refused otherwise)",
     )
     ap.add_argument(
+        "--static-fraction",
+        type=float,
+        default=None,
+        help="share of actions on static points, labelled with the identity motion (paper: 0.05)",
+    )
+    ap.add_argument(
+        "--init",
+        default=None,
+        help="motion-prior bundle (e.g. assets/checkpoints/motion_prior) whose parameters start the run "
+        "(fine-tuning; the optimiser starts fresh); same --model and --size",
+    )
+    ap.add_argument(
         "--online-after",
         type=int,
         default=None,
@@ -170,12 +182,22 @@ def main(argv: list[str] | None = None) -> int:
             "all_categories": args.all_categories or None,
             "online_after": args.online_after,
             "online_fraction": args.online_fraction,
+            "static_fraction": args.static_fraction,
+            "init": args.init,
             "chunk": args.chunk,
         }
         from mjx_iad import tasks
 
         if args.size:
             overrides["model"] = tasks.get(args.model).model_config(args.size)
+        elif args.init:  # fine-tuning: the bundle's own network
+            from mjx_iad.model import checkpoint as model_checkpoint
+
+            try:
+                overrides["model"] = model_checkpoint.load(args.init, task=args.model).config
+            except InputError as e:
+                print(f"train: error: --init: {e}", file=sys.stderr)
+                return 2
         cfg = training.preset(name, task=args.model)
     import dataclasses
 
@@ -183,6 +205,11 @@ def main(argv: list[str] | None = None) -> int:
     cfg = dataclasses.replace(cfg, time_budget_s=args.time_budget)  # per invocation, never inherited
     if args.time_budget is not None and args.time_budget <= 0:
         print(f"train: error: --time-budget must be positive (got {args.time_budget})", file=sys.stderr)
+        return 2
+    if not 0.0 <= cfg.static_fraction < 1.0:
+        print(
+            f"train: error: --static-fraction must be in [0, 1) (got {cfg.static_fraction})", file=sys.stderr
+        )
         return 2
     for flag, v in (
         ("--steps", cfg.steps),

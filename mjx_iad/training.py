@@ -94,6 +94,11 @@ class TrainConfig:
     checkpoint_every: int = 100
     validate_every: int = 100
     keep_checkpoints: int = 2
+    # Share of actions on static (non-movable) points, labelled with the identity. The paper records
+    # 5%; the anticipation draws its first candidates among all unexamined points, mostly static ones,
+    # so a prior that must reject them may want more (docs/training.md).
+    static_fraction: float = 0.05
+    init: str | None = None  # a motion-prior bundle whose parameters start the run (fine-tuning)
     online_after: int = 100  # steps of uniform actions before online sampling starts
     online_fraction: float = 0.3  # share of each state's actions chosen by the model's movability
     online_candidates: int = 32  # candidate (point, direction) pairs scored per state
@@ -226,6 +231,38 @@ def init_state(model, tx: optax.GradientTransformation, cfg: TrainConfig) -> Tra
         jnp.zeros((), jnp.int32),
         jnp.asarray(cfg.steps, jnp.int32),
     )
+
+
+def initial_parameters(state: TrainState, tx: optax.GradientTransformation, cfg: TrainConfig) -> TrainState:
+    """``state`` with the parameters of the bundle ``cfg.init`` and a fresh optimiser state (fine-tuning).
+
+    The bundle must hold the same network as ``cfg.model`` (task and parameter shapes); otherwise a
+    :class:`TrainingError` names the bundle and the first differing parameter.
+    """
+    from mjx_iad.model import checkpoint as model_checkpoint
+
+    loaded = model_checkpoint.load(cfg.init, task=cfg.task)
+    ours = jax.tree_util.tree_flatten_with_path(state.params)[0]
+    theirs = dict(jax.tree_util.tree_flatten_with_path(loaded.params)[0])
+    for path, leaf in ours:
+        other = theirs.get(path)
+        if other is None or other.shape != leaf.shape:
+            name = jax.tree_util.keystr(path)
+            found = "missing" if other is None else f"shape {other.shape}"
+            raise TrainingError(
+                f"--init {cfg.init}: parameter {name} is {found} there, {leaf.shape} in this run's network; "
+                "pass a bundle of the same --model and --size"
+            )
+    if len(theirs) != len(ours):
+        raise TrainingError(
+            f"--init {cfg.init}: the bundle has {len(theirs)} parameters, this run's network {len(ours)}; "
+            "pass a bundle of the same --model and --size"
+        )
+    params = jax.tree_util.tree_unflatten(
+        jax.tree_util.tree_structure(state.params),
+        [jnp.asarray(theirs[path], leaf.dtype) for path, leaf in ours],
+    )
+    return state.replace(params=params, opt_state=tx.init(params))
 
 
 def augment(key: jax.Array, xyz, features, cloud_index, cfg: AugmentConfig):
@@ -574,6 +611,7 @@ def _engine(cfg: TrainConfig):
         EngineConfig(
             camera=CameraConfig(height=cfg.zbuffer, width=cfg.zbuffer),
             cloud=PointCloudConfig(num_points=cfg.points),
+            static_fraction=cfg.static_fraction,
         )
     )
 
@@ -719,7 +757,10 @@ def train(cfg: TrainConfig, resume: bool = False, log=print, progress: bool = Tr
     task = tasks.get(cfg.task)
     model = task.network(cfg.model)
     tx = make_optimizer(cfg)
-    state = put_global(init_state(model, tx, cfg), replicated)
+    state = init_state(model, tx, cfg)
+    if cfg.init is not None:  # a resumed run's checkpoint replaces these below
+        state = initial_parameters(state, tx, cfg)
+    state = put_global(state, replicated)
     n_params = sum(x.size for x in jax.tree_util.tree_leaves(state.params))
     ckpt_dir = out / "checkpoints"
     manager = ocp.CheckpointManager(
@@ -741,6 +782,8 @@ def train(cfg: TrainConfig, resume: bool = False, log=print, progress: bool = Tr
             ) from e
         start = int(state.step)
         log(f"resumed from {ckpt_dir} at step {start}")
+    elif cfg.init is not None:
+        log(f"parameters initialised from {cfg.init}")
     elif resume:
         log(f"--resume: no checkpoint in {ckpt_dir} yet, starting at step 0")
     elif manager.latest_step() is not None:

@@ -277,6 +277,38 @@ def test_bundle_round_trip_and_bad_bundle(tmp_path):
         model_checkpoint.load(tmp_path / "nowhere")
 
 
+def test_init_starts_from_a_bundle_with_a_fresh_optimiser_and_refuses_another_network(tmp_path):
+    """--init: the run's parameters are the bundle's exactly, Adam's moments start at zero; a bundle of
+    another size is refused naming the first parameter that differs."""
+    cfg = MotionPriorConfig.small()
+    model = MotionPrior(cfg)
+    tc = training.TrainConfig(points=128, seed=1)
+    tx = training.make_optimizer(tc)
+    donor = training.init_state(model, tx, dataclasses.replace(tc, seed=2))
+    bundle = model_checkpoint.export(donor.params, cfg, EngineConfig(), tmp_path / "bundle")
+    fresh = training.init_state(model, tx, tc)
+    state = training.initial_parameters(fresh, tx, dataclasses.replace(tc, init=str(bundle)))
+    leaves = jax.tree_util.tree_leaves
+    assert any(
+        not np.array_equal(a, b) for a, b in zip(leaves(fresh.params), leaves(donor.params), strict=True)
+    )
+    for a, b in zip(leaves(state.params), leaves(donor.params), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert jax.tree_util.tree_structure(state.opt_state) == jax.tree_util.tree_structure(fresh.opt_state)
+    for a in leaves(state.opt_state):
+        assert not np.any(np.asarray(a))  # count, mu, nu
+    base = MotionPriorConfig.base()
+    with pytest.raises(training.TrainingError, match=r"--init .*bundle.*parameter \["):
+        training.initial_parameters(
+            training.init_state(MotionPrior(base), tx, tc), tx, dataclasses.replace(tc, init=str(bundle))
+        )
+
+
+def test_static_fraction_reaches_the_engine():
+    assert training._engine(training.TrainConfig(static_fraction=0.3)).cfg.static_fraction == 0.3
+    assert training._engine(training.TrainConfig()).cfg.static_fraction == EngineConfig().static_fraction
+
+
 def test_objects_of_test_categories_are_refused(tmp_path, two_link_model):
     """--objects must not train on the 10 test categories unless --all-categories; bad folders say so."""
     import json
