@@ -96,7 +96,7 @@ class TrainConfig:
     keep_checkpoints: int = 2
     # Share of actions on static (non-movable) points, labelled with the identity. The paper records
     # 5%; the anticipation draws its first candidates among all unexamined points, mostly static ones,
-    # so a prior that must reject them may want more (docs/training.md).
+    # so a prior that must reject them may want more (README, Training the motion prior).
     static_fraction: float = 0.05
     init: str | None = None  # a motion-prior bundle whose parameters start the run (fine-tuning)
     online_after: int = 100  # steps of uniform actions before online sampling starts

@@ -1,0 +1,151 @@
+"""Does a motion prior's movability tell actions that move a part from those that do not?
+
+The anticipation (docs/evaluation.md) draws a part's first candidates among all unexamined points,
+most of them on static bodies, and samples from softmax(Omega / lambda_T); a prior whose Omega is not
+near zero on static points plans actions that hit the base. This script generates engine data on
+procedural objects (half the actions on static points unless --static-fraction says otherwise),
+predicts each action's motion with every bundle given, and prints per bundle:
+
+- AUROC of the predicted Omega (local frame, as the anticipation uses it) against the action's success
+  (scikit-learn), and of Omega against "on a part" vs "on a static point";
+- the mean predicted Omega on static, non-moving part and moving actions, and the true Omega;
+- the share of static-point actions with Omega above the anticipation's floor (min_movability).
+
+Run on CPU: ``python bench/movability.py assets/checkpoints/motion_prior runs/gpu/motion_prior``
+(each bundle uses the engine cloud size it was trained with). ``--json`` appends the numbers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("bundles", nargs="+", help="motion-prior bundles (folders with params.msgpack)")
+    ap.add_argument(
+        "--categories",
+        choices=("test", "train"),
+        nargs="+",
+        default=["test", "train"],
+        help="procedural objects of the 10 test categories and/or the 11 training ones (default both)",
+    )
+    ap.add_argument(
+        "--objects", type=int, default=20, help="procedural objects per category set (default 20)"
+    )
+    ap.add_argument("--states", type=int, default=64, help="observed states (default 64)")
+    ap.add_argument("--actions", type=int, default=8, help="actions per state (default 8)")
+    ap.add_argument(
+        "--static-fraction", type=float, default=0.5, help="share of actions on static points (default 0.5)"
+    )
+    ap.add_argument(
+        "--zbuffer", type=int, default=64, help="engine camera resolution, pixels a side (default 64)"
+    )
+    ap.add_argument("--seed", type=int, default=777, help="seed of the objects and the data (default 777)")
+    ap.add_argument("--json", default=None, help="also write the numbers to this JSON file")
+    return ap
+
+
+def measure(bundle, batch, min_movability: float) -> dict:
+    """The movability statistics of one loaded bundle on one engine batch (numpy floats)."""
+    import numpy as np
+    from sklearn.metrics import roc_auc_score
+
+    from mjx_iad.anticipation import movability
+    from mjx_iad.model.motion_prior import MotionPrior
+
+    model, params = bundle.model, bundle.params
+    features = model.apply(
+        {"params": params}, batch.cloud.xyz, batch.cloud.features, train=False, method=MotionPrior.encode
+    )
+    motion = model.apply(
+        {"params": params},
+        features,
+        batch.cloud_index,
+        batch.position,
+        batch.direction,
+        method=MotionPrior.motion,
+    )
+    valid = np.asarray(batch.valid)  # (B, K)
+    omega = np.asarray(movability(motion.rotation, motion.local_translation, motion.transform))[valid]
+    true = np.asarray(movability(batch.local_rotation, batch.local_translation, batch.motion))[valid]
+    success = np.asarray(batch.success)[valid]
+    static = (np.asarray(batch.part) < 0)[valid]
+    return {
+        "actions": int(valid.sum()),
+        "success_rate": float(success.mean()),
+        "auroc_success": float(100 * roc_auc_score(success, omega)),
+        "auroc_part_vs_static": float(100 * roc_auc_score(~static, omega)),
+        "omega_static": float(omega[static].mean()),
+        "omega_part_still": float(omega[~static & ~success].mean()),
+        "omega_moving": float(omega[success].mean()),
+        "true_omega_moving": float(true[success].mean()),
+        "static_above_floor": float((omega[static] > min_movability).mean()),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    if not 0.0 <= args.static_fraction < 1.0:
+        _parser().error(f"--static-fraction must be in [0, 1) (got {args.static_fraction})")
+    import jax
+
+    from converters.errors import InputError
+    from mjx_iad.anticipation import AnticipationConfig
+    from mjx_iad.datagen import procedural_objects
+    from mjx_iad.model import checkpoint
+    from mjx_iad.objects.registry import TEST_CATEGORIES, TRAIN_CATEGORIES
+    from mjx_iad.observe.camera import CameraConfig
+    from mjx_iad.observe.pointcloud import PointCloudConfig
+    from mjx_iad.sim.interaction import Engine, EngineConfig
+    from mjx_iad.sim.library import LibraryConfig, build_library, to_device
+
+    try:
+        bundles = {path: checkpoint.load(path) for path in args.bundles}
+    except InputError as e:
+        print(f"movability: error: {e}", file=sys.stderr)
+        return 2
+    floor = AnticipationConfig().min_movability
+    results: dict = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for which in args.categories:
+            categories = TEST_CATEGORIES if which == "test" else TRAIN_CATEGORIES
+            folders = procedural_objects(Path(tmp) / which, args.objects, categories, args.seed)
+            lib, _ = build_library(folders, LibraryConfig(num_points=4096, seed=0))
+            lib = to_device(lib)
+            batches = {}
+            for path, bundle in bundles.items():
+                n = bundle.engine_config.cloud.num_points
+                if n not in batches:
+                    engine = Engine(
+                        EngineConfig(
+                            camera=CameraConfig(height=args.zbuffer, width=args.zbuffer),
+                            cloud=PointCloudConfig(num_points=n),
+                            static_fraction=args.static_fraction,
+                        )
+                    )
+                    batches[n] = engine.generate(
+                        jax.random.PRNGKey(args.seed), lib, args.states, args.actions
+                    )
+                r = measure(bundle, batches[n], floor)
+                results.setdefault(path, {})[which] = r
+                print(
+                    f"{path} [{which} categories, {r['actions']} actions, success {r['success_rate']:.2f}]: "
+                    f"AUROC Omega->success {r['auroc_success']:.1f}, part vs static {r['auroc_part_vs_static']:.1f}; "
+                    f"mean Omega static {r['omega_static']:.3f} / still part {r['omega_part_still']:.3f} / moving "
+                    f"{r['omega_moving']:.3f} (true {r['true_omega_moving']:.3f}); static above {floor}: "
+                    f"{r['static_above_floor']:.2f}"
+                )
+    if args.json:
+        Path(args.json).write_text(json.dumps({"args": vars(args), "results": results}, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
