@@ -757,10 +757,7 @@ def train(cfg: TrainConfig, resume: bool = False, log=print, progress: bool = Tr
     task = tasks.get(cfg.task)
     model = task.network(cfg.model)
     tx = make_optimizer(cfg)
-    state = init_state(model, tx, cfg)
-    if cfg.init is not None:  # a resumed run's checkpoint replaces these below
-        state = initial_parameters(state, tx, cfg)
-    state = put_global(state, replicated)
+    state = put_global(init_state(model, tx, cfg), replicated)
     n_params = sum(x.size for x in jax.tree_util.tree_leaves(state.params))
     ckpt_dir = out / "checkpoints"
     manager = ocp.CheckpointManager(
@@ -782,8 +779,6 @@ def train(cfg: TrainConfig, resume: bool = False, log=print, progress: bool = Tr
             ) from e
         start = int(state.step)
         log(f"resumed from {ckpt_dir} at step {start}")
-    elif cfg.init is not None:
-        log(f"parameters initialised from {cfg.init}")
     elif resume:
         log(f"--resume: no checkpoint in {ckpt_dir} yet, starting at step 0")
     elif manager.latest_step() is not None:
@@ -791,6 +786,9 @@ def train(cfg: TrainConfig, resume: bool = False, log=print, progress: bool = Tr
             f"{ckpt_dir} already holds checkpoints (step {manager.latest_step()}): pass --resume to "
             "continue that run, or choose another --out"
         )
+    if start == 0 and cfg.init is not None:  # a resumed run keeps its checkpoint (the bundle may be gone)
+        state = put_global(initial_parameters(state, tx, cfg), replicated)
+        log(f"parameters initialised from {cfg.init}")
     if cfg.time_budget_s is None:  # the schedule ends at --steps (also when a resume raised it)
         state = state.replace(horizon=put_global(jnp.asarray(cfg.steps, jnp.int32), replicated))
 
