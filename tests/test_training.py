@@ -297,11 +297,18 @@ def test_init_starts_from_a_bundle_with_a_fresh_optimiser_and_refuses_another_ne
     assert jax.tree_util.tree_structure(state.opt_state) == jax.tree_util.tree_structure(fresh.opt_state)
     for a in leaves(state.opt_state):
         assert not np.any(np.asarray(a))  # count, mu, nu
-    base = MotionPriorConfig.base()
-    with pytest.raises(training.TrainingError, match=r"--init .*bundle.*parameter \["):
-        training.initial_parameters(
-            training.init_state(MotionPrior(base), tx, tc), tx, dataclasses.replace(tc, init=str(bundle))
-        )
+    # A bundle of another width: one kernel with a wider output (as a larger --size has).
+    wider = jax.tree_util.tree_map_with_path(
+        lambda path, x: (
+            np.zeros((*x.shape[:-1], x.shape[-1] * 2), np.float32)
+            if jax.tree_util.keystr(path).endswith("['stem']['kernel']")
+            else x
+        ),
+        donor.params,
+    )
+    other = model_checkpoint.export(wider, cfg, EngineConfig(), tmp_path / "other")
+    with pytest.raises(training.TrainingError, match=r"--init .*other: parameter \['backbone'\]\['stem'\]"):
+        training.initial_parameters(fresh, tx, dataclasses.replace(tc, init=str(other)))
 
 
 def test_static_fraction_reaches_the_engine():
