@@ -183,13 +183,11 @@ def main(argv: list[str] | None = None) -> int:
         flow_config = dataclasses.replace(flow_config, hint_margin=args.hint_margin)
     from mjx_iad.anticipation import AnticipationConfig
 
-    anticipation = AnticipationConfig()
-    for name in ("temperature", "min_movability"):
-        value = getattr(args, name)
-        if value is not None:
-            if value < 0 or (name == "temperature" and value == 0):
-                ap.error(f"--{name.replace('_', '-')} must be positive (got {value})")
-            anticipation = dataclasses.replace(anticipation, **{name: value})
+    chosen = {k: getattr(args, k) for k in ("temperature", "min_movability") if getattr(args, k) is not None}
+    try:
+        anticipation = AnticipationConfig(**chosen)
+    except InputError as e:
+        ap.error(f"{' / '.join('--' + k.replace('_', '-') for k in chosen)}: {e}")
     for method in methods:
         try:
             from mjx_iad.execution import ExecutionConfig

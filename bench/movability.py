@@ -12,7 +12,7 @@ predicts each action's motion with every bundle given, and prints per bundle:
 - the share of static-point actions with Omega above the anticipation's floor (min_movability).
 
 Run on CPU: ``python bench/movability.py assets/checkpoints/motion_prior runs/gpu/motion_prior``
-(each bundle uses the engine cloud size it was trained with). ``--json`` appends the numbers.
+(each bundle uses the engine cloud size it was trained with). ``--json FILE`` also writes the numbers there.
 """
 
 from __future__ import annotations

@@ -95,6 +95,14 @@ class AnticipationConfig:
                 f"unknown frame {self.movability_frame!r}",
                 "use 'local' or 'camera'",
             )
+        if not self.temperature > 0 or not self.min_movability >= 0:
+            raise InputError(
+                None,
+                "AnticipationConfig",
+                f"temperature must be positive and min_movability not negative (got {self.temperature}, "
+                f"{self.min_movability})",
+                "use lambda_T > 0 (the paper's 0.3) and an Omega floor >= 0",
+            )
         if min(self.first_points, self.later_points, self.directions, self.max_steps, self.max_parts) < 1:
             raise InputError(
                 None,

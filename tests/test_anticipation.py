@@ -28,6 +28,17 @@ SMALL = AnticipationConfig(first_points=32, later_points=16, directions=24, max_
 # ---------------------------------------------------------------------------------------------
 
 
+@pytest.mark.parametrize(
+    "bad",
+    [{"temperature": 0.0}, {"temperature": -0.3}, {"min_movability": -0.01}, {"movability_frame": "world"}],
+)
+def test_config_refuses_bad_values(bad):
+    from converters.errors import InputError
+
+    with pytest.raises(InputError, match="AnticipationConfig"):
+        AnticipationConfig(**bad)
+
+
 def test_fibonacci_directions_cover_the_sphere():
     d = anticipation.fibonacci_directions(128)
     np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0, atol=1e-12)
