@@ -118,6 +118,23 @@ def _parser() -> argparse.ArgumentParser:
         "AnticipationConfig.min_movability)",
     )
     ap.add_argument(
+        "--end-state-rule",
+        choices=("token", "hazard"),
+        default=None,
+        help="when a part's phase (forward, reverse) ends: token = at the first action whose end-state "
+        "probability e exceeds 0.5 (the paper's end-state token); hazard = once 1 - prod(1 - e) over the "
+        "phase's actions does (default AnticipationConfig.end_state_rule)",
+    )
+    ap.add_argument(
+        "--part-map",
+        choices=("held", "mask"),
+        default=None,
+        help="how a predicted part of ours is mapped to a ground-truth part: held = the movable part most "
+        "of its actions held (the cup's weld body, as baselines D and E map actions), the mask's vote "
+        "where none held one; mask = the movable part most of its predicted mask's S_0 points show "
+        "(default LoopConfig.part_map)",
+    )
+    ap.add_argument(
         "--frames-per-action",
         type=int,
         default=1,
@@ -183,7 +200,11 @@ def main(argv: list[str] | None = None) -> int:
         flow_config = dataclasses.replace(flow_config, hint_margin=args.hint_margin)
     from mjx_iad.anticipation import AnticipationConfig
 
-    chosen = {k: getattr(args, k) for k in ("temperature", "min_movability") if getattr(args, k) is not None}
+    chosen = {
+        k: getattr(args, k)
+        for k in ("temperature", "min_movability", "end_state_rule")
+        if getattr(args, k) is not None
+    }
     try:
         anticipation = AnticipationConfig(**chosen)
     except InputError as e:
@@ -196,6 +217,7 @@ def main(argv: list[str] | None = None) -> int:
                 method=method,
                 observed=args.observed,
                 flow_region=args.flow_region,
+                **({"part_map": args.part_map} if args.part_map else {}),
                 anticipated_start=not args.no_anticipated_start,
                 flow=flow_config,
                 anticipation=anticipation,

@@ -9,7 +9,12 @@ predicts each action's motion with every bundle given, and prints per bundle:
 - AUROC of the predicted Omega (local frame, as the anticipation uses it) against the action's success
   (scikit-learn), and of Omega against "on a part" vs "on a static point";
 - the mean predicted Omega on static, non-moving part and moving actions, and the true Omega;
-- the share of static-point actions with Omega above the anticipation's floor (min_movability).
+- the share of static-point actions with Omega above the anticipation's floor (min_movability);
+- a magnitude calibration check: the least-squares gain k minimising sum |k x_pred - x_true|^2, for x
+  the displacement t_L of p and the rotation vector of R_L, over the actions on parts, over the
+  actions the anticipation could choose (Omega above the floor, static ones included) and over the
+  moving actions. k near 1 says the predicted magnitudes are not biased as a whole (what is off is
+  which actions move and in which direction); k >> 1 would call for scaling the predictions.
 
 Run on CPU: ``python bench/movability.py assets/checkpoints/motion_prior runs/gpu/motion_prior``
 (each bundle uses the engine cloud size it was trained with). ``--json FILE`` also writes the numbers there.
@@ -77,6 +82,12 @@ def measure(bundle, batch, min_movability: float) -> dict:
     true = np.asarray(movability(batch.local_rotation, batch.local_translation, batch.motion))[valid]
     success = np.asarray(batch.success)[valid]
     static = (np.asarray(batch.part) < 0)[valid]
+    t_pred = np.asarray(motion.local_translation)[valid]  # (M, 3) metres
+    t_true = np.asarray(batch.local_translation)[valid]
+    w_pred = rotation_vector(np.asarray(motion.rotation)[valid])  # (M, 3) radians
+    w_true = rotation_vector(np.asarray(batch.local_rotation)[valid])
+    # The candidates the anticipation can choose: predicted to move (Omega >= the floor), anywhere.
+    chosen = omega >= min_movability
     return {
         "actions": int(valid.sum()),
         "success_rate": float(success.mean()),
@@ -87,7 +98,29 @@ def measure(bundle, batch, min_movability: float) -> dict:
         "omega_moving": float(omega[success].mean()),
         "true_omega_moving": float(true[success].mean()),
         "static_above_floor": float((omega[static] > min_movability).mean()),
+        "translation_gain": least_squares_gain(t_pred[~static], t_true[~static]),
+        "rotation_gain": least_squares_gain(w_pred[~static], w_true[~static]),
+        "translation_gain_chosen": least_squares_gain(t_pred[chosen], t_true[chosen]),
+        "rotation_gain_chosen": least_squares_gain(w_pred[chosen], w_true[chosen]),
+        "translation_gain_moving": least_squares_gain(t_pred[success], t_true[success]),
+        "rotation_gain_moving": least_squares_gain(w_pred[success], w_true[success]),
+        "mean_translation_pred": float(np.linalg.norm(t_pred[~static], axis=-1).mean()),
+        "mean_translation_true": float(np.linalg.norm(t_true[~static], axis=-1).mean()),
     }
+
+
+def least_squares_gain(pred, true) -> float:
+    """argmin_k sum |k pred - true|^2 over (M, 3) vectors: sum(pred . true) / sum |pred|^2."""
+    import numpy as np
+
+    return float(np.sum(pred * true) / max(float(np.sum(pred * pred)), 1e-12))
+
+
+def rotation_vector(rotation):
+    """(M, 3, 3) rotations -> (M, 3) axis * angle (scipy)."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_matrix(rotation).as_rotvec()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -140,7 +173,11 @@ def main(argv: list[str] | None = None) -> int:
                     f"AUROC Omega->success {r['auroc_success']:.1f}, part vs static {r['auroc_part_vs_static']:.1f}; "
                     f"mean Omega static {r['omega_static']:.3f} / still part {r['omega_part_still']:.3f} / moving "
                     f"{r['omega_moving']:.3f} (true {r['true_omega_moving']:.3f}); static above {floor}: "
-                    f"{r['static_above_floor']:.2f}"
+                    f"{r['static_above_floor']:.2f}; gains t_L / rotation: part actions "
+                    f"{r['translation_gain']:.2f} / {r['rotation_gain']:.2f}, Omega above the floor "
+                    f"{r['translation_gain_chosen']:.2f} / {r['rotation_gain_chosen']:.2f}, moving actions "
+                    f"{r['translation_gain_moving']:.2f} / {r['rotation_gain_moving']:.2f} (mean |t_L| on "
+                    f"parts {r['mean_translation_pred']:.3f} predicted, {r['mean_translation_true']:.3f} true)"
                 )
     if args.json:
         Path(args.json).write_text(json.dumps({"args": vars(args), "results": results}, indent=1) + "\n")

@@ -29,7 +29,9 @@ actions per part and anticipate the normal motion of each, without touching the 
   points and rotates their normals (flipped to face the camera, as in the training clouds):
   S_{t+1}. Rendering effects (occlusion, newly visible surfaces) are not predicted.
 - **Phases per part** (issue 10: drive each part to its end states): ``forward`` until the chosen
-  action's end-state probability e > ``end_state_threshold`` or no consistent moving candidate is left;
+  action's end-state probability e > ``end_state_threshold`` (``end_state_rule="token"``; with
+  ``"hazard"``: until 1 - prod(1 - e) over the phase's actions does) or no consistent moving candidate
+  is left;
   then ``overshoot_steps`` actions *past* the end state (the last point, which moved with the part, and
   the last direction again: a normal part should not move, an over-travelling one does); then, with
   ``reversal``, ``reverse`` (consistent with the opposite of the last forward motion) until its end
@@ -78,7 +80,13 @@ class AnticipationConfig:
     consistency_cos: float = 0.5  # cluster mean within 60 degrees of the previous motion
     temperature: float = 0.3  # lambda_T of Eq. 8
     movability_frame: str = "local"  # "local" (T at p, Eq. 3) or "camera" (the camera-frame T)
-    end_state_threshold: float = 0.5  # e > this ends a phase
+    end_state_threshold: float = 0.5  # e > this ends a phase ("token"), or 1 - prod(1 - e) ("hazard")
+    # "token": a phase ends at the first action whose end-state probability e exceeds the threshold (the
+    # paper's end-state token); "hazard": once the probability that one of the phase's actions reached the
+    # end state, 1 - prod(1 - e), does. The same for a prior whose e jumps from ~0 to ~1 at the limit; a
+    # prior unsure of where the limit lies (e of 0.1-0.3 on every step) no longer anticipates 15 steps
+    # of motion past it.
+    end_state_rule: str = "token"
     max_steps: int = 15  # T_max: actions per part over all phases
     overshoot_steps: int = 1  # actions past the forward end state
     reversal: bool = True  # then drive the part back to its other end state
@@ -88,6 +96,13 @@ class AnticipationConfig:
     def __post_init__(self):
         from converters.errors import InputError
 
+        if self.end_state_rule not in ("token", "hazard"):
+            raise InputError(
+                None,
+                "AnticipationConfig.end_state_rule",
+                f"unknown rule {self.end_state_rule!r}",
+                "use 'token' or 'hazard'",
+            )
         if self.movability_frame not in ("local", "camera"):
             raise InputError(
                 None,
@@ -206,6 +221,18 @@ def dbscan_labels(features: np.ndarray, cfg: AnticipationConfig, rng: np.random.
         rest[sub] = False
         labels[rest & hit] = db.labels_[cores][nearest[rest & hit]]
     return labels
+
+
+def end_state_reached(survival: float, e: float, cfg: AnticipationConfig) -> tuple[float, bool]:
+    """One action of a phase with end-state probability ``e``: (prod(1 - e) so far, whether it ended).
+
+    ``survival`` is the product of (1 - e) over the phase's earlier actions (1 at its start). ``token``:
+    e > threshold; ``hazard``: 1 - survival * (1 - e) > threshold.
+    """
+    survival = survival * (1.0 - e)
+    if cfg.end_state_rule == "token":
+        return survival, e > cfg.end_state_threshold
+    return survival, 1.0 - survival > cfg.end_state_threshold
 
 
 def softmax_probabilities(omega: np.ndarray, temperature: float) -> np.ndarray:
@@ -503,6 +530,7 @@ def _planner(
         part = PartPlan(part_index, xyz.copy())
         phase, reference, last, overshoots = "forward", None, None, 0
         last_direction_index, forward_feature = 0, np.zeros(6)
+        survival = 1.0  # prod(1 - e) over the phase's steps so far
         scores = None
         while len(part.steps) < cfg.max_steps:
             if scores is None:
@@ -529,6 +557,7 @@ def _planner(
                     if phase == "forward" and part.steps:
                         # Nothing consistent moves any more: treat as the forward end state.
                         phase, reference = ("overshoot" if cfg.overshoot_steps else "reverse"), None
+                        survival = 1.0
                         if phase == "reverse":
                             if not cfg.reversal:
                                 break
@@ -566,12 +595,13 @@ def _planner(
             xyz, normal = new_xyz, new_normal
             scores = None
             last, last_direction_index = step, sel_dir
-            ended = step.end_probability > cfg.end_state_threshold
+            survival, ended = end_state_reached(survival, step.end_probability, cfg)
             if phase == "forward":
                 forward_feature = feature
                 reference = feature
                 if ended:
                     phase = "overshoot" if cfg.overshoot_steps else "reverse"
+                    survival = 1.0
                     if phase == "reverse":
                         if not cfg.reversal:
                             break
@@ -581,7 +611,7 @@ def _planner(
                 if overshoots >= cfg.overshoot_steps:
                     if not cfg.reversal:
                         break
-                    phase, reference = "reverse", -forward_feature
+                    phase, reference, survival = "reverse", -forward_feature, 1.0
             else:  # reverse
                 reference = feature
                 if ended:

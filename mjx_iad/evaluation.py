@@ -84,6 +84,10 @@ class LoopConfig:
     # ICP tests the normal hypothesis against the frames, and it is kept unless another start explains
     # frame 1's depth better by FlowConfig.hint_margin (docs/evaluation.md).
     anticipated_start: bool = True
+    # ours: a predicted part examines the movable part most of its actions held ("held"; the cup's
+    # weld body, as D and E map actions; the mask's vote where none held one) or the part most of its
+    # predicted mask's S_0 points show ("mask").
+    part_map: str = "mask"
     cloud_points: int = 4096  # S_0 size for the twin methods (ours uses the prior's training N)
     trajectory_points: int = 512  # part points whose trajectories are compared (seeded subset)
     # Oracle: points drawn among those whose lever (speed per unit joint motion) lies between these
@@ -100,6 +104,10 @@ class LoopConfig:
         if self.observed not in OBSERVED:
             raise InputError(
                 None, "--observed", f"unknown mode {self.observed!r}", f"use one of {', '.join(OBSERVED)}"
+            )
+        if self.part_map not in ("held", "mask"):
+            raise InputError(
+                None, "LoopConfig.part_map", f"unknown mapping {self.part_map!r}", "use 'held' or 'mask'"
             )
         if self.flow_region not in ("tracked", "moving"):
             raise InputError(
@@ -318,6 +326,16 @@ def majority_link(scene, body_index: np.ndarray) -> str | None:
     return best or None
 
 
+def held_link(held: list[str | None]) -> str | None:
+    """The movable link most of a part's actions held (None: none held one); ties go to the first held."""
+    links = [x for x in held if x is not None]
+    if not links:
+        return None
+    values, counts = np.unique(np.array(links, dtype=object), return_counts=True)
+    best = counts.max()
+    return next(x for x in links if counts[list(values).index(x)] == best)
+
+
 def run_ours(prep: Prepared, plan, cfg: LoopConfig) -> tuple[list[dict], list]:
     """Execute a plan on the test object: per predicted part its scores, link and actions."""
     scene, cloud = prep.scene, prep.cloud
@@ -327,12 +345,15 @@ def run_ours(prep: Prepared, plan, cfg: LoopConfig) -> tuple[list[dict], list]:
         link = majority_link(scene, body[part.mask])
         points = _subset(part.start_xyz[part.mask], cfg.trajectory_points, prep.seed)
         observer = _Observer(scene, cfg, points)
-        observed, anticipated = [], []
+        observed, anticipated, executed = [], [], []
         for step in part.steps:
             action = scene.act(step.position, step.direction)
             observed.append(observer(action, step.transform))
             anticipated.append(step.transform)
-            actions.append(_action_record(action, link, step.phase, step))
+            executed.append(action)
+        if cfg.part_map == "held":
+            link = held_link([a.link for a in executed]) or link
+        actions.extend(_action_record(a, link, s.phase, s) for a, s in zip(executed, part.steps, strict=True))
         rec = {
             "link": link,
             "steps": len(part.steps),

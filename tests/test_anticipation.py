@@ -30,7 +30,13 @@ SMALL = AnticipationConfig(first_points=32, later_points=16, directions=24, max_
 
 @pytest.mark.parametrize(
     "bad",
-    [{"temperature": 0.0}, {"temperature": -0.3}, {"min_movability": -0.01}, {"movability_frame": "world"}],
+    [
+        {"temperature": 0.0},
+        {"temperature": -0.3},
+        {"min_movability": -0.01},
+        {"movability_frame": "world"},
+        {"end_state_rule": "first"},
+    ],
 )
 def test_config_refuses_bad_values(bad):
     from converters.errors import InputError
@@ -70,6 +76,26 @@ def test_motion_features_and_movability_against_scipy():
     want = np.linalg.norm(np.eye(4) - local, axis=(1, 2))
     np.testing.assert_allclose(anticipation.movability(rot, trans, None, "local", xp=np), want, atol=1e-9)
     np.testing.assert_allclose(anticipation.movability(None, None, local, "camera", xp=np), want, atol=1e-9)
+
+
+def test_end_state_rules():
+    token, hazard = AnticipationConfig(), AnticipationConfig(end_state_rule="hazard")
+
+    def first_end(cfg, es):
+        survival = 1.0
+        for i, e in enumerate(es):
+            survival, ended = anticipation.end_state_reached(survival, e, cfg)
+            if ended:
+                return i
+        return None
+
+    unsure = [0.3, 0.3, 0.3, 0.3]
+    assert first_end(token, unsure) is None  # no single action crosses 0.5
+    assert first_end(hazard, unsure) == 1  # 1 - 0.7^2 = 0.51
+    sharp = [0.01, 0.02, 0.97]  # a prior sure of where the limit lies: both rules agree
+    assert first_end(token, sharp) == first_end(hazard, sharp) == 2
+    survival, _ = anticipation.end_state_reached(0.5, 0.2, hazard)
+    assert survival == pytest.approx(0.4)
 
 
 def _blobs(rng, centres, per, spread, noise):

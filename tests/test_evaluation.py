@@ -297,6 +297,15 @@ def test_broken_manifest_rows_are_reported_and_the_run_goes_on(cabinet_bench, tm
     assert {k[0] for k in _scores(out)} == {"pm_cab"}  # the good object was evaluated
 
 
+def test_held_link_is_the_part_most_actions_held():
+    from mjx_iad.evaluation import held_link
+
+    assert held_link([None, "link_1", "link_0", "link_1", None]) == "link_1"
+    assert held_link([None, None]) is None and held_link([]) is None
+    assert held_link(["link_0", "link_1"]) == "link_0"  # a tie goes to the part held first
+    assert held_link([None, "link_1", "link_0"]) == "link_1"
+
+
 def test_predicted_parts_map_to_ground_truth_by_majority_vote(two_link_model):
     from mjx_iad.evaluation import majority_link
     from mjx_iad.execution import Scene
@@ -367,12 +376,15 @@ def test_cli_help_lists_every_flag(capsys):
         "--frames-per-action",
         "--temperature",
         "--min-movability",
+        "--end-state-rule",
+        "--part-map",
     ):
         assert flag in text
 
 
 @pytest.mark.parametrize(
-    "args", [["--temperature", "0"], ["--temperature", "-1"], ["--min-movability", "-0.1"]]
+    "args",
+    [["--temperature", "0"], ["--temperature", "-1"], ["--min-movability", "-0.1"]],
 )
 def test_cli_refuses_bad_anticipation_values(args, tmp_path, capsys):
     import evaluate
