@@ -10,6 +10,8 @@ predicts each action's motion with every bundle given, and prints per bundle:
   (scikit-learn), and of Omega against "on a part" vs "on a static point";
 - the mean predicted Omega on static, non-moving part and moving actions, and the true Omega;
 - the share of static-point actions with Omega above the anticipation's floor (min_movability);
+- mask precision and recall on the actions on parts (over- or under-segmentation), and the share of
+  the cloud the masks cover;
 - a magnitude calibration check: the least-squares gain k minimising sum |k x_pred - x_true|^2, for x
   the displacement t_L of p and the rotation vector of R_L, over the actions on parts, over the
   actions the anticipation could choose (Omega above the floor, static ones included) and over the
@@ -77,6 +79,8 @@ def measure(bundle, batch, min_movability: float) -> dict:
         batch.direction,
         method=MotionPrior.motion,
     )
+    logits = model.apply({"params": params}, features, batch.cloud_index, method=MotionPrior.mask)
+    predicted_mask = np.asarray(logits > 0)  # (B, K, N)
     valid = np.asarray(batch.valid)  # (B, K)
     omega = np.asarray(movability(motion.rotation, motion.local_translation, motion.transform))[valid]
     true = np.asarray(movability(batch.local_rotation, batch.local_translation, batch.motion))[valid]
@@ -86,6 +90,10 @@ def measure(bundle, batch, min_movability: float) -> dict:
     t_true = np.asarray(batch.local_translation)[valid]
     w_pred = rotation_vector(np.asarray(motion.rotation)[valid])  # (M, 3) radians
     w_true = rotation_vector(np.asarray(batch.local_rotation)[valid])
+    # Masks of the actions on parts: does the predicted mask over- or under-segment the part?
+    on_part = valid & (np.asarray(batch.part) >= 0) & np.asarray(batch.mask).any(-1)
+    pm, tm = predicted_mask[on_part], np.asarray(batch.mask)[on_part]  # (M, N)
+    hit = (pm & tm).sum(-1)
     # The candidates the anticipation can choose: predicted to move (Omega >= the floor), anywhere.
     chosen = omega >= min_movability
     return {
@@ -104,6 +112,10 @@ def measure(bundle, batch, min_movability: float) -> dict:
         "rotation_gain_chosen": least_squares_gain(w_pred[chosen], w_true[chosen]),
         "translation_gain_moving": least_squares_gain(t_pred[success], t_true[success]),
         "rotation_gain_moving": least_squares_gain(w_pred[success], w_true[success]),
+        "mask_precision": float(np.mean(hit / np.maximum(pm.sum(-1), 1))),
+        "mask_recall": float(np.mean(hit / np.maximum(tm.sum(-1), 1))),
+        "mask_fraction_pred": float(pm.mean()),
+        "mask_fraction_true": float(tm.mean()),
         "mean_translation_pred": float(np.linalg.norm(t_pred[~static], axis=-1).mean()),
         "mean_translation_true": float(np.linalg.norm(t_true[~static], axis=-1).mean()),
     }
@@ -177,7 +189,9 @@ def main(argv: list[str] | None = None) -> int:
                     f"{r['translation_gain']:.2f} / {r['rotation_gain']:.2f}, Omega above the floor "
                     f"{r['translation_gain_chosen']:.2f} / {r['rotation_gain_chosen']:.2f}, moving actions "
                     f"{r['translation_gain_moving']:.2f} / {r['rotation_gain_moving']:.2f} (mean |t_L| on "
-                    f"parts {r['mean_translation_pred']:.3f} predicted, {r['mean_translation_true']:.3f} true)"
+                    f"parts {r['mean_translation_pred']:.3f} predicted, {r['mean_translation_true']:.3f} true); "
+                    f"masks on parts: precision {r['mask_precision']:.2f}, recall {r['mask_recall']:.2f}, "
+                    f"{r['mask_fraction_pred']:.2f} of the cloud predicted, {r['mask_fraction_true']:.2f} true"
                 )
     if args.json:
         Path(args.json).write_text(json.dumps({"args": vars(args), "results": results}, indent=1) + "\n")

@@ -196,6 +196,30 @@ def test_ours_wiring_with_a_random_prior(cabinet_bench, tmp_path):
         for part in res["predicted_parts"]:
             assert part["link"] in (None, "link_0", "link_1") and 1 <= part["steps"] <= 3
         assert len(res["actions"]) == sum(p["steps"] for p in res["predicted_parts"])
+    # bench/loop_report.py reads the same run back: its AUROC and coverage are the run's own.
+    sys.path.insert(0, str(ROOT / "bench"))
+    import loop_report
+
+    results = loop_report.load_results(tmp_path / "out")
+    rep = loop_report.report(results)
+    steps = {(o, p): int(r["steps"]) for (o, p), r in rows.items()}
+    assert rep["examined"] == sum(v > 0 for v in steps.values())
+    assert rep["actions"] == sum(len(r["actions"]) for r in results)
+    for split, a in rep["auroc"].items():
+        want = summary["auroc"].get(split)
+        if want is not None and np.isfinite(a["mean"]):
+            assert a["mean"] == pytest.approx(want, abs=0.01)  # the summary rounds to 0.01
+    for res in results:
+        held = [r for r in loop_report.part_rows([res], "held")]
+        links = [evaluation.held_link([a["link"] for a in acts]) for acts in loop_report.actions_by_part(res)]
+        for gt, row in zip(res["parts"], held, strict=True):
+            assert row["examined"] == (
+                gt["part"] in links
+                or any(
+                    p["link"] == gt["part"] and not l
+                    for p, l in zip(res["predicted_parts"], links, strict=True)
+                )
+            )
 
 
 def _evaluate_cmd(bench: Path, out: Path) -> list[str]:

@@ -1,0 +1,214 @@
+"""Where does an evaluation run of ``ours`` lose AUROC? Coverage, action outcomes and travel, per run.
+
+Reads the ``objects/*.json`` that ``evaluate.py --method ours`` writes (any finished subset of a run)
+and prints, per run folder given:
+
+- **AUROC** per split (the mean over categories and pooled over parts, as ``summary.json``), and the
+  pooled AUROC over the *examined* ground-truth parts only: what the anticipation's ranking is worth
+  where it looked;
+- **coverage**: ground-truth movable parts examined (a predicted part was mapped to them), and those
+  some action held (the cup welded to them) without any predicted part being mapped there;
+- **actions**: shares that found no surface near the planned point (void), held a static body, or held
+  a movable part, and the share of those that moved it (ASR's success);
+- **travel**: the median distance the part's centroid is anticipated to move, and observed to move,
+  from the start of its examination to its end (normal and anomalous parts apart), and the median
+  number of actions per predicted part;
+- the same AUROC with the predicted parts mapped by the body their actions held (``evaluate.py
+  --part-map held``), recomputed from the recorded actions without rerunning.
+
+Run on CPU: ``python bench/loop_report.py runs/eval_a runs/eval_b [--json FILE]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import warnings
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("runs", nargs="+", help="evaluate.py output folders (with objects/*.json of method ours)")
+    ap.add_argument("--json", default=None, help="also write the numbers to this JSON file")
+    return ap
+
+
+def load_results(run: Path) -> list[dict]:
+    """The finished objects of a run (error rows left out)."""
+    out = []
+    for path in sorted((run / "objects").glob("*.json")):
+        res = json.loads(path.read_text())
+        if "error" not in res:
+            out.append(res)
+    return out
+
+
+def actions_by_part(res: dict) -> list[list[dict]]:
+    """The executed actions of each predicted part, in plan order (they are recorded part after part)."""
+    out, i = [], 0
+    for part in res["predicted_parts"]:
+        out.append(res["actions"][i : i + part["steps"]])
+        i += part["steps"]
+    return out
+
+
+def part_rows(results: list[dict], part_map: str = "recorded") -> list[dict]:
+    """One row per ground-truth part: split, category, label, score, examined, touched.
+
+    ``part_map``: "recorded" keeps the run's mapping; "held" maps each predicted part to the movable
+    link most of its actions held (``evaluation.held_link``), the recorded link where none held one.
+    """
+    from mjx_iad.evaluation import held_link
+
+    rows = []
+    for res in results:
+        links = [p["link"] for p in res["predicted_parts"]]
+        if part_map == "held":
+            links = [
+                held_link([a["link"] for a in acts]) or link
+                for acts, link in zip(actions_by_part(res), links, strict=True)
+            ]
+        touched = {a["link"] for a in res["actions"] if a["link"] is not None}
+        for gt in res["parts"]:
+            mine = [
+                p["score"]
+                for p, link in zip(res["predicted_parts"], links, strict=True)
+                if link == gt["part"]
+            ]
+            rows.append(
+                {
+                    "split": res["split"],
+                    "category": res["category"],
+                    "label": int(gt["label"]),
+                    "score": max(mine) if mine else 0.0,
+                    "examined": bool(mine),
+                    "touched": gt["part"] in touched,
+                }
+            )
+    return rows
+
+
+def auroc_table(rows: list[dict]) -> dict:
+    """Per split: mean-over-categories and pooled AUROC (percent), and pooled over examined parts."""
+    from mjx_iad import scoring
+
+    out = {}
+    for split in sorted({r["split"] for r in rows}):
+        s = [r for r in rows if r["split"] == split]
+        y = np.array([r["label"] for r in s])
+        score = np.array([r["score"] for r in s])
+        examined = np.array([r["examined"] for r in s])
+        per_category = scoring.grouped_auroc(y, score, [r["category"] for r in s])
+        out[split] = {
+            "mean": 100 * scoring.mean_auroc(per_category),
+            "pooled": 100 * scoring.auroc(y, score),
+            "examined_pooled": 100 * scoring.auroc(y[examined], score[examined]),
+            "parts": len(s),
+            "examined": int(examined.sum()),
+            "anomalous_examined": int((examined & (y == 1)).sum()),
+            "anomalous": int((y == 1).sum()),
+        }
+    return out
+
+
+def report(results: list[dict]) -> dict:
+    """Coverage, action outcomes, travel and AUROC (both mappings) of one run's results."""
+    actions = [a for res in results for a in res["actions"]]
+    held = [a for a in actions if a["link"] is not None]
+    rows = part_rows(results)
+    travel = {0: ([], []), 1: ([], [])}
+    steps = []
+    for res in results:
+        labels = {gt["part"]: int(gt["label"]) for gt in res["parts"]}
+        for part in res["predicted_parts"]:
+            steps.append(part["steps"])
+            if part["link"] is None:
+                continue
+            t = part["trajectory"]
+            start = np.asarray(t["start"])
+            travel[labels[part["link"]]][0].append(
+                float(np.linalg.norm(np.asarray(t["anticipated"][-1]) - start))
+            )
+            travel[labels[part["link"]]][1].append(
+                float(np.linalg.norm(np.asarray(t["observed"][-1]) - start))
+            )
+    n = max(len(actions), 1)
+
+    def median(x):
+        return float(np.median(x)) if x else float("nan")
+
+    return {
+        "objects": len(results),
+        "auroc": auroc_table(rows),
+        "auroc_held_map": auroc_table(part_rows(results, "held")),
+        "parts": len(rows),
+        "examined": sum(r["examined"] for r in rows),
+        "touched_not_examined": sum(r["touched"] and not r["examined"] for r in rows),
+        "actions": len(actions),
+        "void": sum(a["void"] for a in actions) / n,
+        "static": sum(a["link"] is None and not a["void"] for a in actions) / n,
+        "held": len(held) / n,
+        "held_moved": sum(a["success"] for a in held) / max(len(held), 1),
+        "predicted_parts": len(steps),
+        "predicted_parts_static": sum(p["link"] is None for res in results for p in res["predicted_parts"]),
+        "steps_per_part": median(steps),
+        "stop_reasons": dict(Counter(res.get("stop_reason", "") for res in results)),
+        "travel_normal": {"anticipated": median(travel[0][0]), "observed": median(travel[0][1])},
+        "travel_anomalous": {"anticipated": median(travel[1][0]), "observed": median(travel[1][1])},
+    }
+
+
+def _print(run: str, r: dict) -> None:
+    print(f"{run}: {r['objects']} objects, {r['parts']} ground-truth parts")
+    for name, table in (("AUROC", r["auroc"]), ("AUROC, held-body map", r["auroc_held_map"])):
+        for split, a in table.items():
+            print(
+                f"  {name} {split}: mean {a['mean']:.1f}, pooled {a['pooled']:.1f}, examined only "
+                f"{a['examined_pooled']:.1f} ({a['examined']}/{a['parts']} examined, anomalous "
+                f"{a['anomalous_examined']}/{a['anomalous']})"
+            )
+    print(
+        f"  coverage: {r['examined']}/{r['parts']} examined, {r['touched_not_examined']} held by an action "
+        f"but not examined; {r['predicted_parts']} predicted parts, {r['predicted_parts_static']} voted static, "
+        f"{r['steps_per_part']:.0f} actions each (median); stops {r['stop_reasons']}"
+    )
+    print(
+        f"  actions: {r['actions']}; void {100 * r['void']:.0f}%, static body {100 * r['static']:.0f}%, "
+        f"movable part {100 * r['held']:.0f}% (of which moved {100 * r['held_moved']:.0f}%)"
+    )
+    tn, ta = r["travel_normal"], r["travel_anomalous"]
+    print(
+        f"  centroid travel (median, m): normal anticipated {tn['anticipated']:.3f} / observed "
+        f"{tn['observed']:.3f}; anomalous {ta['anticipated']:.3f} / {ta['observed']:.3f}"
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    out = {}
+    for run in args.runs:
+        results = load_results(Path(run))
+        if not results:
+            print(f"loop_report: error: {run}: no objects/*.json of a finished object", file=sys.stderr)
+            return 2
+        if any(res.get("method") != "ours" for res in results):
+            print(f"loop_report: error: {run}: not a run of --method ours", file=sys.stderr)
+            return 2
+        with warnings.catch_warnings():  # categories with one class only: NaN, left out of the means
+            warnings.simplefilter("ignore", UserWarning)
+            out[run] = report(results)
+        _print(run, out[run])
+    if args.json:
+        Path(args.json).write_text(json.dumps(out, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
