@@ -126,6 +126,14 @@ def _parser() -> argparse.ArgumentParser:
         "phase's actions does (default AnticipationConfig.end_state_rule)",
     )
     ap.add_argument(
+        "--action-anchor",
+        choices=("planned", "tracked"),
+        default=None,
+        help="where ours executes a planned action: planned = at p of the anticipated state (camera frame, "
+        "the plan replayed as is); tracked = at the same point of the part moved by the part's observed "
+        "motion so far (direction and anticipated motion unchanged; default LoopConfig.action_anchor)",
+    )
+    ap.add_argument(
         "--part-map",
         choices=("held", "mask"),
         default=None,
@@ -217,7 +225,7 @@ def main(argv: list[str] | None = None) -> int:
                 method=method,
                 observed=args.observed,
                 flow_region=args.flow_region,
-                **({"part_map": args.part_map} if args.part_map else {}),
+                **{k: getattr(args, k) for k in ("part_map", "action_anchor") if getattr(args, k)},
                 anticipated_start=not args.no_anticipated_start,
                 flow=flow_config,
                 anticipation=anticipation,

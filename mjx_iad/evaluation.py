@@ -88,6 +88,12 @@ class LoopConfig:
     # weld body, as D and E map actions; the mask's vote where none held one) or the part most of its
     # predicted mask's S_0 points show ("mask").
     part_map: str = "mask"
+    # ours: where a planned action is executed. "planned": at p of the anticipated state S_t (camera
+    # frame), the paper's literal replay; "tracked": at the same point of the part (the action's cloud
+    # point where the part's examination began) moved by the part's OBSERVED motion so far, so an
+    # anticipation that drifts does not send the cup to a spot the part has not moved to. The
+    # direction u and the anticipated motion are the plan's either way.
+    action_anchor: str = "planned"
     cloud_points: int = 4096  # S_0 size for the twin methods (ours uses the prior's training N)
     trajectory_points: int = 512  # part points whose trajectories are compared (seeded subset)
     # Oracle: points drawn among those whose lever (speed per unit joint motion) lies between these
@@ -104,6 +110,13 @@ class LoopConfig:
         if self.observed not in OBSERVED:
             raise InputError(
                 None, "--observed", f"unknown mode {self.observed!r}", f"use one of {', '.join(OBSERVED)}"
+            )
+        if self.action_anchor not in ("planned", "tracked"):
+            raise InputError(
+                None,
+                "LoopConfig.action_anchor",
+                f"unknown anchor {self.action_anchor!r}",
+                "use 'planned' or 'tracked'",
             )
         if self.part_map not in ("held", "mask"):
             raise InputError(
@@ -338,6 +351,8 @@ def held_link(held: list[str | None]) -> str | None:
 
 def run_ours(prep: Prepared, plan, cfg: LoopConfig) -> tuple[list[dict], list]:
     """Execute a plan on the test object: per predicted part its scores, link and actions."""
+    from mjx_iad.geometry import apply_transform
+
     scene, cloud = prep.scene, prep.cloud
     body = np.asarray(cloud.body)
     parts, actions = [], []
@@ -347,7 +362,10 @@ def run_ours(prep: Prepared, plan, cfg: LoopConfig) -> tuple[list[dict], list]:
         observer = _Observer(scene, cfg, points)
         observed, anticipated, executed = [], [], []
         for step in part.steps:
-            action = scene.act(step.position, step.direction)
+            position = step.position
+            if cfg.action_anchor == "tracked":
+                position = apply_transform(observer.acc, part.start_xyz[step.cloud_index])
+            action = scene.act(position, step.direction)
             observed.append(observer(action, step.transform))
             anticipated.append(step.transform)
             executed.append(action)

@@ -5,6 +5,7 @@ manifest rows, the mapping of predicted parts to ground-truth parts."""
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import os
 import signal
@@ -378,6 +379,52 @@ def test_contact_is_the_surface_point_on_the_camera_ray(two_link_model):
         assert action.frames[-1] is action.frame_after and action.frames[0] is action.frame_before
 
 
+@pytest.mark.parametrize("anchor", ["planned", "tracked"])
+def test_tracked_anchor_follows_the_part_the_plan_lost(two_link_model, anchor):
+    """A plan that anticipates no motion pulls the drawer twice at its S_0 point: the tracked anchor
+    executes the second pull where the drawer's point moved (observed motion), the planned one at S_0."""
+    from mjx_iad import evaluation
+    from mjx_iad.anticipation import PartPlan, Plan, Step
+    from mjx_iad.execution import Scene
+
+    with Scene(two_link_model, (200.0, 30.0)) as scene:
+        cloud = scene.cloud(512, 0)
+        drawer = scene.model.body("link_0").id
+        on_drawer = cloud.body == drawer - 1
+        i = int(np.flatnonzero(on_drawer)[5])
+        pull = np.array([-1.0, 0.0, 0.0]) @ scene.r_wc  # world -x: out of the cabinet
+        step = Step(
+            "forward",
+            i,
+            cloud.xyz[i],
+            cloud.normal[i],
+            pull,
+            np.eye(4),
+            np.eye(3),
+            np.zeros(3),
+            1.0,
+            0.0,
+            0.0,
+            on_drawer,
+        )
+        plan = Plan(
+            [PartPlan(0, np.asarray(cloud.xyz), [step, dataclasses.replace(step)], on_drawer)], "max_parts", 1
+        )
+        prep = evaluation.Prepared({"id": "cab"}, scene, cloud, 0, 0.0)
+        cfg = evaluation.LoopConfig(observed="true", action_anchor=anchor, figures=False)
+        parts, actions = evaluation.run_ours(prep, plan, cfg)
+        first, second = (np.asarray(a["position_w"]) for a in actions)
+        assert actions[0]["link"] == "link_0" and actions[0]["success"]
+        shift = actions[0]["displacement"]  # how far the pulled point moved (metres)
+        ray = (first - scene.eye) / np.linalg.norm(first - scene.eye)
+        off_ray = np.linalg.norm(np.cross(second - scene.eye, ray))
+        if anchor == "tracked":  # the cup goes to the drawer's point where it moved to
+            assert actions[1]["link"] == "link_0"
+            assert shift > 0.1 and np.linalg.norm(second - first) > 0.5 * shift and off_ray > 0.02
+        else:  # the cup goes back to the S_0 pixel: the contact lies on the same camera ray
+            assert off_ray < 0.02
+
+
 def test_cli_help_lists_every_flag(capsys):
     import evaluate
 
@@ -402,6 +449,7 @@ def test_cli_help_lists_every_flag(capsys):
         "--min-movability",
         "--end-state-rule",
         "--part-map",
+        "--action-anchor",
     ):
         assert flag in text
 
