@@ -341,12 +341,13 @@ def majority_link(scene, body_index: np.ndarray) -> str | None:
 
 def held_link(held: list[str | None]) -> str | None:
     """The movable link most of a part's actions held (None: none held one); ties go to the first held."""
-    links = [x for x in held if x is not None]
-    if not links:
+    from collections import Counter
+
+    counts = Counter(x for x in held if x is not None)
+    if not counts:
         return None
-    values, counts = np.unique(np.array(links, dtype=object), return_counts=True)
-    best = counts.max()
-    return next(x for x in links if counts[list(values).index(x)] == best)
+    best = max(counts.values())
+    return next(x for x in held if x is not None and counts[x] == best)
 
 
 def run_ours(prep: Prepared, plan, cfg: LoopConfig) -> tuple[list[dict], list]:
