@@ -24,3 +24,9 @@ class InputError(Exception):
         if self.hint:
             text += f" (fix: {self.hint})"
         return text
+
+
+def require_choice(value, choices, element: str, noun: str) -> None:
+    """Raise ``ELEMENT: unknown NOUN 'value' (fix: use one of a, b, ...)`` unless ``value`` is in ``choices``."""
+    if value not in choices:
+        raise InputError(None, element, f"unknown {noun} {value!r}", f"use one of {', '.join(choices)}")

@@ -94,22 +94,12 @@ class AnticipationConfig:
     min_unexamined_fraction: float = 0.02  # stop when fewer points are unexamined
 
     def __post_init__(self):
-        from converters.errors import InputError
+        from converters.errors import InputError, require_choice
 
-        if self.end_state_rule not in ("token", "hazard"):
-            raise InputError(
-                None,
-                "AnticipationConfig.end_state_rule",
-                f"unknown rule {self.end_state_rule!r}",
-                "use 'token' or 'hazard'",
-            )
-        if self.movability_frame not in ("local", "camera"):
-            raise InputError(
-                None,
-                "AnticipationConfig.movability_frame",
-                f"unknown frame {self.movability_frame!r}",
-                "use 'local' or 'camera'",
-            )
+        require_choice(self.end_state_rule, ("token", "hazard"), "AnticipationConfig.end_state_rule", "rule")
+        require_choice(
+            self.movability_frame, ("local", "camera"), "AnticipationConfig.movability_frame", "frame"
+        )
         if not self.temperature > 0 or not self.min_movability >= 0:
             raise InputError(
                 None,
@@ -223,16 +213,16 @@ def dbscan_labels(features: np.ndarray, cfg: AnticipationConfig, rng: np.random.
     return labels
 
 
-def end_state_reached(survival: float, e: float, cfg: AnticipationConfig) -> tuple[float, bool]:
-    """One action of a phase with end-state probability ``e``: (prod(1 - e) so far, whether it ended).
+def end_state_reached(end_probabilities, cfg: AnticipationConfig) -> bool:
+    """Whether a phase has reached its end state after actions with these end-state probabilities e.
 
-    ``survival`` is the product of (1 - e) over the phase's earlier actions (1 at its start). ``token``:
-    e > threshold; ``hazard``: 1 - survival * (1 - e) > threshold.
+    ``token``: the last action's e > threshold; ``hazard``: 1 - prod(1 - e) over the phase's actions
+    > threshold.
     """
-    survival = survival * (1.0 - e)
+    e = np.asarray(end_probabilities, np.float64)
     if cfg.end_state_rule == "token":
-        return survival, e > cfg.end_state_threshold
-    return survival, 1.0 - survival > cfg.end_state_threshold
+        return bool(e[-1] > cfg.end_state_threshold)
+    return bool(1.0 - np.prod(1.0 - e) > cfg.end_state_threshold)
 
 
 def softmax_probabilities(omega: np.ndarray, temperature: float) -> np.ndarray:
@@ -530,7 +520,6 @@ def _planner(
         part = PartPlan(part_index, xyz.copy())
         phase, reference, last, overshoots = "forward", None, None, 0
         last_direction_index, forward_feature = 0, np.zeros(6)
-        survival = 1.0  # prod(1 - e) over the phase's steps so far
         scores = None
         while len(part.steps) < cfg.max_steps:
             if scores is None:
@@ -557,7 +546,6 @@ def _planner(
                     if phase == "forward" and part.steps:
                         # Nothing consistent moves any more: treat as the forward end state.
                         phase, reference = ("overshoot" if cfg.overshoot_steps else "reverse"), None
-                        survival = 1.0
                         if phase == "reverse":
                             if not cfg.reversal:
                                 break
@@ -595,13 +583,12 @@ def _planner(
             xyz, normal = new_xyz, new_normal
             scores = None
             last, last_direction_index = step, sel_dir
-            survival, ended = end_state_reached(survival, step.end_probability, cfg)
+            ended = end_state_reached([s.end_probability for s in part.steps if s.phase == phase], cfg)
             if phase == "forward":
                 forward_feature = feature
                 reference = feature
                 if ended:
                     phase = "overshoot" if cfg.overshoot_steps else "reverse"
-                    survival = 1.0
                     if phase == "reverse":
                         if not cfg.reversal:
                             break
@@ -611,7 +598,7 @@ def _planner(
                 if overshoots >= cfg.overshoot_steps:
                     if not cfg.reversal:
                         break
-                    phase, reference, survival = "reverse", -forward_feature, 1.0
+                    phase, reference = "reverse", -forward_feature
             else:  # reverse
                 reference = feature
                 if ended:

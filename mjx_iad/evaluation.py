@@ -58,7 +58,7 @@ from pathlib import Path
 
 import numpy as np
 
-from converters.errors import InputError
+from converters.errors import InputError, require_choice
 from mjx_iad.anticipation import AnticipationConfig
 from mjx_iad.baselines import BASELINES, BaselineConfig
 from mjx_iad.execution import ExecutionConfig
@@ -103,32 +103,11 @@ class LoopConfig:
     figures: bool = True
 
     def __post_init__(self):
-        if self.method not in METHODS:
-            raise InputError(
-                None, "--method", f"unknown method {self.method!r}", f"use one of {', '.join(METHODS)}"
-            )
-        if self.observed not in OBSERVED:
-            raise InputError(
-                None, "--observed", f"unknown mode {self.observed!r}", f"use one of {', '.join(OBSERVED)}"
-            )
-        if self.action_anchor not in ("planned", "tracked"):
-            raise InputError(
-                None,
-                "LoopConfig.action_anchor",
-                f"unknown anchor {self.action_anchor!r}",
-                "use 'planned' or 'tracked'",
-            )
-        if self.part_map not in ("held", "mask"):
-            raise InputError(
-                None, "LoopConfig.part_map", f"unknown mapping {self.part_map!r}", "use 'held' or 'mask'"
-            )
-        if self.flow_region not in ("tracked", "moving"):
-            raise InputError(
-                None,
-                "LoopConfig.flow_region",
-                f"unknown region {self.flow_region!r}",
-                "use 'tracked' or 'moving'",
-            )
+        require_choice(self.method, METHODS, "--method", "method")
+        require_choice(self.observed, OBSERVED, "--observed", "mode")
+        require_choice(self.action_anchor, ("planned", "tracked"), "LoopConfig.action_anchor", "anchor")
+        require_choice(self.part_map, ("held", "mask"), "LoopConfig.part_map", "mapping")
+        require_choice(self.flow_region, ("tracked", "moving"), "LoopConfig.flow_region", "region")
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -149,8 +128,7 @@ def select_rows(
     """The test rows of ``split`` (``all``: both test splits) in manifest order, the first ``limit``;
     with ``per_category``, only the first that many objects of each (split, category): a stratified
     subset that keeps every category in the per-category AUROC mean."""
-    if split not in SPLITS:
-        raise InputError(None, "--split", f"unknown split {split!r}", f"use one of {', '.join(SPLITS)}")
+    require_choice(split, SPLITS, "--split", "split")
     keep = ("test_seen", "test_unseen") if split == "all" else (split,)
     out = [r for r in rows if r.get("split") in keep]
     if per_category is not None:

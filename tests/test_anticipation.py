@@ -82,10 +82,8 @@ def test_end_state_rules():
     token, hazard = AnticipationConfig(), AnticipationConfig(end_state_rule="hazard")
 
     def first_end(cfg, es):
-        survival = 1.0
-        for i, e in enumerate(es):
-            survival, ended = anticipation.end_state_reached(survival, e, cfg)
-            if ended:
+        for i in range(len(es)):
+            if anticipation.end_state_reached(es[: i + 1], cfg):
                 return i
         return None
 
@@ -94,8 +92,10 @@ def test_end_state_rules():
     assert first_end(hazard, unsure) == 1  # 1 - 0.7^2 = 0.51
     sharp = [0.01, 0.02, 0.97]  # a prior sure of where the limit lies: both rules agree
     assert first_end(token, sharp) == first_end(hazard, sharp) == 2
-    survival, _ = anticipation.end_state_reached(0.5, 0.2, hazard)
-    assert survival == pytest.approx(0.4)
+    # The hazard is 1 - prod(1 - e): 1 - 0.5 * 0.8 = 0.6.
+    at = dataclasses.replace(hazard, end_state_threshold=0.599)
+    assert anticipation.end_state_reached([0.5, 0.2], at)
+    assert not anticipation.end_state_reached([0.5, 0.2], dataclasses.replace(at, end_state_threshold=0.601))
 
 
 def _blobs(rng, centres, per, spread, noise):

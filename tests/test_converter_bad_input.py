@@ -44,6 +44,15 @@ def _assert_clean_failure(code, err, out, *needles):
     )
 
 
+def test_require_choice_names_the_element_the_value_and_the_choices():
+    from converters.errors import InputError, require_choice
+
+    require_choice("held", ("held", "mask"), "LoopConfig.part_map", "mapping")  # a member passes
+    with pytest.raises(InputError) as e:
+        require_choice("vote", ("held", "mask"), "LoopConfig.part_map", "mapping")
+    assert str(e.value) == "LoopConfig.part_map: unknown mapping 'vote' (fix: use one of held, mask)"
+
+
 def test_missing_mesh(capsys, cabinet, tmp_path):
     (cabinet / "textured_objs" / "link_1.obj").unlink()
     code, err = _run(capsys, cabinet, tmp_path / "out")

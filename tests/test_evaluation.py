@@ -211,16 +211,14 @@ def test_ours_wiring_with_a_random_prior(cabinet_bench, tmp_path):
         if want is not None and np.isfinite(a["mean"]):
             assert a["mean"] == pytest.approx(want, abs=0.01)  # the summary rounds to 0.01
     for res in results:
-        held = [r for r in loop_report.part_rows([res], "held")]
-        links = [evaluation.held_link([a["link"] for a in acts]) for acts in loop_report.actions_by_part(res)]
+        held = loop_report.part_rows([res], "held")
+        # A predicted part goes to the link its actions held, else to its recorded (mask-vote) link.
+        mapped = {
+            evaluation.held_link([a["link"] for a in acts]) or p["link"]
+            for acts, p in zip(loop_report.actions_by_part(res), res["predicted_parts"], strict=True)
+        }
         for gt, row in zip(res["parts"], held, strict=True):
-            assert row["examined"] == (
-                gt["part"] in links
-                or any(
-                    p["link"] == gt["part"] and not l
-                    for p, l in zip(res["predicted_parts"], links, strict=True)
-                )
-            )
+            assert row["examined"] == (gt["part"] in mapped)
 
 
 def _evaluate_cmd(bench: Path, out: Path) -> list[str]:
