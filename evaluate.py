@@ -134,6 +134,15 @@ def _parser() -> argparse.ArgumentParser:
         "motion so far (direction and anticipated motion unchanged; default LoopConfig.action_anchor)",
     )
     ap.add_argument(
+        "--state-update",
+        choices=("predicted", "observed"),
+        default=None,
+        help="the state ours plans each next action on: predicted = the predicted motion applied to the "
+        "predicted mask, the whole plan made before the object is touched (the paper); observed = each "
+        "action runs as soon as it is planned and the mask moves by the observed motion, so every "
+        "anticipation starts from the state the object is really in (default LoopConfig.state_update)",
+    )
+    ap.add_argument(
         "--part-map",
         choices=("held", "mask"),
         default=None,
@@ -225,7 +234,11 @@ def main(argv: list[str] | None = None) -> int:
                 method=method,
                 observed=args.observed,
                 flow_region=args.flow_region,
-                **{k: getattr(args, k) for k in ("part_map", "action_anchor") if getattr(args, k)},
+                **{
+                    k: getattr(args, k)
+                    for k in ("part_map", "action_anchor", "state_update")
+                    if getattr(args, k)
+                },
                 anticipated_start=not args.no_anticipated_start,
                 flow=flow_config,
                 anticipation=anticipation,

@@ -50,7 +50,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Generator
+from collections.abc import Callable, Generator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -120,6 +120,21 @@ class AnticipationConfig:
 # ---------------------------------------------------------------------------------------------
 # Pure helpers (numpy / jax through xp=)
 # ---------------------------------------------------------------------------------------------
+
+
+def move_part(transform, xyz, normal, mask, xp=jnp):
+    """The next state: the masked points moved by ``transform`` (4, 4, camera frame), the rest kept.
+
+    xyz, normal (N, 3) camera frame; mask (N,) bool. Normals are rotated with the part and flipped to
+    face the camera (the origin), as in training clouds. Returns (xyz', normal'), both (N, 3). The
+    planner's imagined step (the predicted motion) and the observed-state update of
+    ``LoopConfig.state_update="observed"`` (the observed motion) both use it.
+    """
+    moved = geometry.apply_transform(transform, xyz)  # (N, 3)
+    turned = normal @ transform[:3, :3].T
+    turned = xp.where(xp.sum(turned * moved, -1, keepdims=True) > 0, -turned, turned)
+    keep = mask[:, None]
+    return xp.where(keep, moved, xyz), xp.where(keep, turned, normal)
 
 
 def fibonacci_directions(n: int) -> np.ndarray:
@@ -431,11 +446,8 @@ class Prior:
         n = xyz.shape[1]
         is_point = jnp.arange(n)[None, :] == point[:, None]
         mask = ((logits > 0) & allowed) | is_point  # (B, N)
-        moved = jax.vmap(geometry.apply_transform)(transform, xyz)  # (B, N, 3)
-        turned = jnp.einsum("bij,bnj->bni", transform[:, :3, :3], normal)
-        # Training clouds have normals facing the camera (the origin): keep that after a rotation.
-        turned = jnp.where(jnp.sum(turned * moved, -1, keepdims=True) > 0, -turned, turned)
-        return mask, jnp.where(mask[..., None], moved, xyz), jnp.where(mask[..., None], turned, normal)
+        new_xyz, new_normal = jax.vmap(move_part)(transform, xyz, normal, mask)
+        return mask, new_xyz, new_normal
 
 
 # ---------------------------------------------------------------------------------------------
@@ -561,7 +573,10 @@ def _planner(
                 )
             point = int(scores["cloud_index"][sel_slot])
             transform = scores["transform"][sel_slot, sel_dir]
-            mask, new_xyz, new_normal = yield "advance", (scores, point, transform, ~memory.examined)
+            mask, new_xyz, new_normal = yield (
+                "advance",
+                (scores, point, transform, ~memory.examined, sel_dir, phase),
+            )
             step = Step(
                 phase,
                 point,
@@ -616,12 +631,37 @@ def _host(tree):
     return jax.tree_util.tree_map(np.asarray, jax.device_get(tree))
 
 
-def anticipate(prior: Prior, clouds: list[dict], seeds: list[int], batch: int | None = None) -> list[Plan]:
+@dataclass
+class Advance:
+    """One chosen action as the planner hands it to a ``feedback`` hook (camera frame)."""
+
+    phase: str  # forward | overshoot | reverse
+    point: int  # the action point's index in the state
+    position: np.ndarray  # (3,) p in S_t
+    direction: np.ndarray  # (3,) unit u
+    transform: np.ndarray  # (4, 4) the predicted motion
+    xyz: np.ndarray  # (N, 3) S_t
+    normal: np.ndarray  # (N, 3)
+    mask: np.ndarray  # (N,) bool the predicted mask (what moves with p)
+
+
+def anticipate(
+    prior: Prior,
+    clouds: list[dict],
+    seeds: list[int],
+    batch: int | None = None,
+    feedback: Callable[[int, Advance], tuple[np.ndarray, np.ndarray]] | None = None,
+) -> list[Plan]:
     """Plan every object of ``clouds`` (dicts with camera-frame ``xyz``, ``rgb``, ``normal`` (N, 3) arrays).
 
     The objects advance in lockstep: each round, all pending scoring calls of the same point count go
     to the network as ONE batched call (padded to ``batch`` objects, default len(clouds), so the
     compiled shapes stay fixed), then the mask/state updates likewise.
+
+    ``feedback(i, advance) -> (xyz', normal')``, if given, replaces object i's imagined next state
+    (the predicted motion applied to the predicted mask, the paper's S_{t+1}) with one it returns, e.g.
+    after executing the action and moving the mask by the OBSERVED motion; the plan's steps keep the
+    predicted motions either way. Called in plan order for each object.
     """
     cfg = prior.cfg
     batch = batch or len(clouds)
@@ -652,6 +692,8 @@ def anticipate(prior: Prior, clouds: list[dict], seeds: list[int], batch: int | 
                         )
                     else:
                         out = _advance_batch(prior, [pending[i][1] for i in pad])
+                        if feedback is not None:
+                            out = [_fed_back(feedback, i, pending[i][1], out[j]) for j, i in enumerate(chunk)]
                     for j, i in enumerate(chunk):
                         sends[i] = out[j]
         for i, value in sends.items():
@@ -661,6 +703,17 @@ def anticipate(prior: Prior, clouds: list[dict], seeds: list[int], batch: int | 
                 plans[i] = stop.value
                 del pending[i]
     return plans
+
+
+def _fed_back(feedback, i: int, args: tuple, result: tuple) -> tuple:
+    scores, point, transform, _, direction_index, phase = args
+    mask = result[0]
+    xyz, normal = scores["_xyz"], np.asarray(scores["_normal"])
+    advance = Advance(
+        phase, point, xyz[point].copy(), scores["directions"][direction_index], transform, xyz, normal, mask
+    )
+    new_xyz, new_normal = feedback(i, advance)
+    return mask, np.asarray(new_xyz, np.float32), np.asarray(new_normal, np.float32)
 
 
 def _score_batch(

@@ -94,6 +94,12 @@ class LoopConfig:
     # anticipation that drifts does not send the cup to a spot the part has not moved to. The
     # direction u and the anticipated motion are the plan's either way.
     action_anchor: str = "planned"
+    # ours: the state the prior plans the next action on. "predicted": S_{t+1} = the predicted motion
+    # applied to the predicted mask, the whole plan made before the object is touched (the paper's
+    # long-term anticipation, then execution); "observed": each action runs as soon as it is planned
+    # and S_{t+1} moves the mask by the OBSERVED motion (evaluation.ObservedStates), so the prior
+    # anticipates every action's normal motion from the state the object is really in.
+    state_update: str = "predicted"
     cloud_points: int = 4096  # S_0 size for the twin methods (ours uses the prior's training N)
     trajectory_points: int = 512  # part points whose trajectories are compared (seeded subset)
     # Oracle: points drawn among those whose lever (speed per unit joint motion) lies between these
@@ -107,6 +113,15 @@ class LoopConfig:
         require_choice(self.observed, OBSERVED, "--observed", "mode")
         require_choice(self.action_anchor, ("planned", "tracked"), "LoopConfig.action_anchor", "anchor")
         require_choice(self.part_map, ("held", "mask"), "LoopConfig.part_map", "mapping")
+        require_choice(self.state_update, ("predicted", "observed"), "LoopConfig.state_update", "update")
+        if self.state_update == "observed" and self.action_anchor != "planned":
+            raise InputError(
+                None,
+                "LoopConfig.action_anchor",
+                "'tracked' has no meaning with state_update 'observed' (the planned point "
+                "already follows the observed motion)",
+                "use action_anchor 'planned'",
+            )
         require_choice(self.flow_region, ("tracked", "moving"), "LoopConfig.flow_region", "region")
 
     def to_dict(self) -> dict:
@@ -328,39 +343,82 @@ def held_link(held: list[str | None]) -> str | None:
     return next(x for x in held if x is not None and counts[x] == best)
 
 
-def run_ours(prep: Prepared, plan, cfg: LoopConfig) -> tuple[list[dict], list]:
-    """Execute a plan on the test object: per predicted part its scores, link and actions."""
+def run_ours(prep: Prepared, plan, cfg: LoopConfig, executed: list[list[tuple]] | None = None):
+    """Execute a plan on the test object: per predicted part its scores, link and actions.
+
+    ``executed``: per part, (action, observed motion) per step, already run by the
+    ``state_update="observed"`` loop (:class:`ObservedStates`); else the plan is executed here, each
+    action starting where the last one left the object.
+    """
     from mjx_iad.geometry import apply_transform
 
     scene, cloud = prep.scene, prep.cloud
     body = np.asarray(cloud.body)
     parts, actions = [], []
-    for part in plan.parts:
+    for index, part in enumerate(plan.parts):
         link = majority_link(scene, body[part.mask])
         points = _subset(part.start_xyz[part.mask], cfg.trajectory_points, prep.seed)
-        observer = _Observer(scene, cfg, points)
-        observed, anticipated, executed = [], [], []
-        for step in part.steps:
-            position = step.position
-            if cfg.action_anchor == "tracked":
-                position = apply_transform(observer.acc, part.start_xyz[step.cloud_index])
-            action = scene.act(position, step.direction)
-            observed.append(observer(action, step.transform))
-            anticipated.append(step.transform)
-            executed.append(action)
+        if executed is None:
+            observer, pairs = _Observer(scene, cfg, points), []
+            for step in part.steps:
+                position = step.position
+                if cfg.action_anchor == "tracked":
+                    position = apply_transform(observer.acc, part.start_xyz[step.cloud_index])
+                action = scene.act(position, step.direction)
+                pairs.append((action, observer(action, step.transform)))
+        else:
+            pairs = executed[index]
+        done = [a for a, _ in pairs]
+        observed = np.stack([m for _, m in pairs])  # (T, 4, 4)
+        anticipated = np.stack([s.transform for s in part.steps])  # (T, 4, 4)
         if cfg.part_map == "held":
-            link = held_link([a.link for a in executed]) or link
-        actions.extend(_action_record(a, link, s.phase, s) for a, s in zip(executed, part.steps, strict=True))
+            link = held_link([a.link for a in done]) or link
+        actions.extend(_action_record(a, link, s.phase, s) for a, s in zip(done, part.steps, strict=True))
         rec = {
             "link": link,
             "steps": len(part.steps),
             "phases": [s.phase for s in part.steps],
             "mask_points": int(part.mask.sum()),
-            "trajectory": _trajectory_record(points, np.stack(anticipated), np.stack(observed)),
+            "trajectory": _trajectory_record(points, anticipated, observed),
         }
-        rec.update(_score_part(points, np.stack(anticipated), np.stack(observed), cfg.anticipation.max_steps))
+        rec.update(_score_part(points, anticipated, observed, cfg.anticipation.max_steps))
         parts.append(rec)
     return parts, actions
+
+
+class ObservedStates:
+    """``state_update="observed"``: execute each planned action as soon as it is chosen, and give the
+    planner the observed next state instead of the imagined one.
+
+    The planner still anticipates every action's normal motion with the prior before the action runs
+    (that is what gets compared), but on the state the object is really in: S_{t+1} is S_t with the
+    predicted mask's points moved by the action's OBSERVED motion (flow + ICP in the mask's pixels, or
+    the true motion with ``observed="true"``), so an anticipation error does not compound over a part's
+    steps and the next action is planned where the part is. Records (action, observed motion) per step
+    in plan order; :meth:`by_part` splits them by the plan's parts.
+    """
+
+    def __init__(self, prep: Prepared, cfg: LoopConfig):
+        self.prep, self.cfg = prep, cfg
+        self.pairs: list[tuple] = []
+
+    def __call__(self, advance) -> tuple[np.ndarray, np.ndarray]:
+        from mjx_iad.anticipation import move_part
+
+        action = self.prep.scene.act(advance.position, advance.direction)
+        region = _subset(advance.xyz[advance.mask], self.cfg.trajectory_points, self.prep.seed)
+        motion = _Observer(self.prep.scene, self.cfg, region)(action, advance.transform)
+        self.pairs.append((action, motion))
+        return move_part(motion, advance.xyz, advance.normal, advance.mask, xp=np)
+
+    def by_part(self, plan) -> list[list[tuple]]:
+        out, start = [], 0
+        for part in plan.parts:
+            out.append(self.pairs[start : start + len(part.steps)])
+            start += len(part.steps)
+        if start != len(self.pairs):
+            raise RuntimeError(f"{len(self.pairs)} actions executed for {start} planned steps")
+        return out
 
 
 def _action_record(action, target: str | None, phase: str, step=None) -> dict:
@@ -652,19 +710,24 @@ def evaluate_objects(
             prepared.append(prepare(bench, row, cfg, num_points, camera))
         except InputError as e:
             results[row["id"]] = {"id": row["id"], "error": str(e)}
-    plans, plan_share = [], 0.0
+    plans, plan_share, live = [], 0.0, None
     if cfg.method == "ours" and prepared:
         t = time.perf_counter()
         clouds = [{"xyz": p.cloud.xyz, "rgb": p.cloud.rgb, "normal": p.cloud.normal} for p in prepared]
-        plans = anticipation.anticipate(prior, clouds, [p.seed for p in prepared])
-        plan_share = (time.perf_counter() - t) / len(prepared)  # the batched planning, shared out
+        feedback = None
+        if cfg.state_update == "observed":
+            live = [ObservedStates(p, cfg) for p in prepared]
+            feedback = lambda i, advance: live[i](advance)  # noqa: E731
+        plans = anticipation.anticipate(prior, clouds, [p.seed for p in prepared], feedback=feedback)
+        # The batched planning (with the execution, for state_update="observed"), shared out.
+        plan_share = (time.perf_counter() - t) / len(prepared)
     for i, prep in enumerate(prepared):
         t_exec = time.perf_counter()
         twin = None
         try:
             if cfg.method == "ours":
                 plan = plans[i]
-                parts, actions = run_ours(prep, plan, cfg)
+                parts, actions = run_ours(prep, plan, cfg, live[i].by_part(plan) if live else None)
                 extra = {"stop_reason": plan.stop_reason, "scoring_calls": plan.scoring_calls}
             elif cfg.method in BASELINES:
                 from mjx_iad.baselines import run_baseline

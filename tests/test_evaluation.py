@@ -423,6 +423,59 @@ def test_tracked_anchor_follows_the_part_the_plan_lost(two_link_model, anchor):
             assert off_ray < 0.02
 
 
+def test_observed_state_update_moves_the_mask_by_the_observed_motion(two_link_model):
+    """state_update="observed": the planner's next state is S_t with the mask moved by the motion the
+    drawer really made (its body pose from the recorded joint values by MuJoCo's forward kinematics),
+    the rest unchanged; the next pull, planned on that state, lands on the drawer again."""
+    import mujoco
+
+    from mjx_iad import evaluation
+    from mjx_iad.anticipation import Advance
+    from mjx_iad.execution import Scene
+    from mjx_iad.observe.camera import world_to_camera
+
+    with Scene(two_link_model, (200.0, 30.0)) as scene:
+        cloud = scene.cloud(512, 0)
+        drawer = scene.model.body("link_0").id
+        on_drawer = np.asarray(cloud.body) == drawer - 1
+        i = int(np.flatnonzero(on_drawer)[5])
+        pull = np.array([-1.0, 0.0, 0.0]) @ scene.r_wc  # world -x: out of the cabinet (camera frame)
+        prep = evaluation.Prepared({"id": "cab"}, scene, cloud, 0, 0.0)
+        cfg = evaluation.LoopConfig(observed="true", state_update="observed", figures=False)
+        live = evaluation.ObservedStates(prep, cfg)
+        data = mujoco.MjData(scene.model)
+
+        def drawer_origin(qpos):  # camera frame
+            data.qpos[:] = qpos
+            mujoco.mj_kinematics(scene.model, data)
+            return world_to_camera(data.xpos[drawer].copy(), scene.r_wc, scene.eye)
+
+        xyz, normal = np.asarray(cloud.xyz, np.float32), np.asarray(cloud.normal, np.float32)
+        for _ in range(2):
+            new_xyz, new_normal = live(Advance("forward", i, xyz[i], pull, np.eye(4), xyz, normal, on_drawer))
+            action = live.pairs[-1][0]
+            assert action.link == "link_0"  # the second pull found the drawer where it moved to
+            shift = drawer_origin(action.qpos_after) - drawer_origin(action.qpos_before)
+            assert np.linalg.norm(shift) > 0.05
+            moved = new_xyz[on_drawer] - xyz[on_drawer]  # (M, 3)
+            np.testing.assert_allclose(moved, np.broadcast_to(shift, moved.shape), atol=2e-3)
+            np.testing.assert_array_equal(new_xyz[~on_drawer], xyz[~on_drawer])
+            np.testing.assert_array_equal(new_normal[~on_drawer], normal[~on_drawer])
+            xyz, normal = new_xyz, new_normal
+        # The loop's scoring reads the recorded pairs per planned part.
+        from mjx_iad.anticipation import PartPlan, Plan, Step
+
+        step = Step(
+            "forward", i, xyz[i], normal[i], pull, np.eye(4), np.eye(3), np.zeros(3), 1.0, 0.0, 0.0, on_drawer
+        )
+        plan = Plan([PartPlan(0, np.asarray(cloud.xyz), [step, step], on_drawer)], "max_parts", 2)
+        parts, actions = evaluation.run_ours(prep, plan, cfg, live.by_part(plan))
+        assert [a["link"] for a in actions] == ["link_0", "link_0"]
+        assert parts[0]["link"] == "link_0" and parts[0]["score"] > 0.1  # anticipated still, observed opened
+        with pytest.raises(RuntimeError, match="3 planned steps"):
+            live.by_part(Plan([PartPlan(0, np.asarray(cloud.xyz), [step] * 3, on_drawer)], "max_parts", 3))
+
+
 def test_cli_help_lists_every_flag(capsys):
     import evaluate
 
@@ -448,6 +501,7 @@ def test_cli_help_lists_every_flag(capsys):
         "--end-state-rule",
         "--part-map",
         "--action-anchor",
+        "--state-update",
     ):
         assert flag in text
 
