@@ -119,11 +119,12 @@ def _parser() -> argparse.ArgumentParser:
     )
     ap.add_argument(
         "--end-state-rule",
-        choices=("token", "hazard"),
+        choices=("token", "hazard", "observed"),
         default=None,
         help="when a part's phase (forward, reverse) ends: token = at the first action whose end-state "
         "probability e exceeds 0.5 (the paper's end-state token); hazard = once 1 - prod(1 - e) over the "
-        "phase's actions does (default AnticipationConfig.end_state_rule)",
+        "phase's actions does; observed (with --state-update observed) = at the token or once an executed "
+        "action left its point still (observed motion < 1 cm) (default AnticipationConfig.end_state_rule)",
     )
     ap.add_argument(
         "--action-anchor",

@@ -85,8 +85,12 @@ class AnticipationConfig:
     # paper's end-state token); "hazard": once the probability that one of the phase's actions reached the
     # end state, 1 - prod(1 - e), does. The same for a prior whose e jumps from ~0 to ~1 at the limit; a
     # prior unsure of where the limit lies (e of 0.1-0.3 on every step) no longer anticipates 15 steps
-    # of motion past it.
+    # of motion past it. "observed" (only with evaluation's state_update="observed", where each action
+    # runs as soon as it is planned): the token, or the executed action left its point still (the
+    # observed motion moved p less than ``still_distance``): the part stopped, at an end state, against
+    # a jam, or it was never a part.
     end_state_rule: str = "token"
+    still_distance: float = 0.01  # metres: the ASR's success displacement (OutcomeConfig)
     max_steps: int = 15  # T_max: actions per part over all phases
     overshoot_steps: int = 1  # actions past the forward end state
     reversal: bool = True  # then drive the part back to its other end state
@@ -96,7 +100,9 @@ class AnticipationConfig:
     def __post_init__(self):
         from converters.errors import InputError, require_choice
 
-        require_choice(self.end_state_rule, ("token", "hazard"), "AnticipationConfig.end_state_rule", "rule")
+        require_choice(
+            self.end_state_rule, ("token", "hazard", "observed"), "AnticipationConfig.end_state_rule", "rule"
+        )
         require_choice(
             self.movability_frame, ("local", "camera"), "AnticipationConfig.movability_frame", "frame"
         )
@@ -228,13 +234,16 @@ def dbscan_labels(features: np.ndarray, cfg: AnticipationConfig, rng: np.random.
     return labels
 
 
-def end_state_reached(end_probabilities, cfg: AnticipationConfig) -> bool:
+def end_state_reached(end_probabilities, cfg: AnticipationConfig, still: bool | None = None) -> bool:
     """Whether a phase has reached its end state after actions with these end-state probabilities e.
 
     ``token``: the last action's e > threshold; ``hazard``: 1 - prod(1 - e) over the phase's actions
-    > threshold.
+    > threshold; ``observed``: the token, or ``still`` (the last executed action left its point still;
+    None where nothing was executed).
     """
     e = np.asarray(end_probabilities, np.float64)
+    if cfg.end_state_rule == "observed":
+        return bool(e[-1] > cfg.end_state_threshold) or bool(still)
     if cfg.end_state_rule == "token":
         return bool(e[-1] > cfg.end_state_threshold)
     return bool(1.0 - np.prod(1.0 - e) > cfg.end_state_threshold)
@@ -573,7 +582,7 @@ def _planner(
                 )
             point = int(scores["cloud_index"][sel_slot])
             transform = scores["transform"][sel_slot, sel_dir]
-            mask, new_xyz, new_normal = yield (
+            mask, new_xyz, new_normal, still = yield (
                 "advance",
                 (scores, point, transform, ~memory.examined, sel_dir, phase),
             )
@@ -598,7 +607,7 @@ def _planner(
             xyz, normal = new_xyz, new_normal
             scores = None
             last, last_direction_index = step, sel_dir
-            ended = end_state_reached([s.end_probability for s in part.steps if s.phase == phase], cfg)
+            ended = end_state_reached([s.end_probability for s in part.steps if s.phase == phase], cfg, still)
             if phase == "forward":
                 forward_feature = feature
                 reference = feature
@@ -650,7 +659,7 @@ def anticipate(
     clouds: list[dict],
     seeds: list[int],
     batch: int | None = None,
-    feedback: Callable[[int, Advance], tuple[np.ndarray, np.ndarray]] | None = None,
+    feedback: Callable[[int, Advance], tuple[np.ndarray, np.ndarray, bool]] | None = None,
 ) -> list[Plan]:
     """Plan every object of ``clouds`` (dicts with camera-frame ``xyz``, ``rgb``, ``normal`` (N, 3) arrays).
 
@@ -658,11 +667,17 @@ def anticipate(
     to the network as ONE batched call (padded to ``batch`` objects, default len(clouds), so the
     compiled shapes stay fixed), then the mask/state updates likewise.
 
-    ``feedback(i, advance) -> (xyz', normal')``, if given, replaces object i's imagined next state
-    (the predicted motion applied to the predicted mask, the paper's S_{t+1}) with one it returns, e.g.
-    after executing the action and moving the mask by the OBSERVED motion; the plan's steps keep the
-    predicted motions either way. Called in plan order for each object.
+    ``feedback(i, advance) -> (xyz', normal', still)``, if given, replaces object i's imagined next
+    state (the predicted motion applied to the predicted mask, the paper's S_{t+1}) with one it
+    returns, e.g. after executing the action and moving the mask by the OBSERVED motion; ``still``:
+    whether the executed action left its point still (``end_state_rule="observed"`` ends a phase on
+    it). The plan's steps keep the predicted motions either way. Called in plan order for each object.
     """
+    if prior.cfg.end_state_rule == "observed" and feedback is None:
+        raise ValueError(
+            "end_state_rule 'observed' ends a phase on the executed action's observed motion: it needs "
+            "the feedback hook (evaluate.py --state-update observed)"
+        )
     cfg = prior.cfg
     batch = batch or len(clouds)
     base = fibonacci_directions(cfg.directions)
@@ -712,8 +727,8 @@ def _fed_back(feedback, i: int, args: tuple, result: tuple) -> tuple:
     advance = Advance(
         phase, point, xyz[point].copy(), scores["directions"][direction_index], transform, xyz, normal, mask
     )
-    new_xyz, new_normal = feedback(i, advance)
-    return mask, np.asarray(new_xyz, np.float32), np.asarray(new_normal, np.float32)
+    new_xyz, new_normal, still = feedback(i, advance)
+    return mask, np.asarray(new_xyz, np.float32), np.asarray(new_normal, np.float32), still
 
 
 def _score_batch(
@@ -761,7 +776,7 @@ def _advance_batch(prior: Prior, args: list[tuple]) -> list[tuple]:
     mask, new_xyz, new_normal = _host(
         prior.advance(prior.params, feats, xyz, normal, point, transform, allowed)
     )
-    return [(mask[j], new_xyz[j], new_normal[j]) for j in range(len(args))]
+    return [(mask[j], new_xyz[j], new_normal[j], None) for j in range(len(args))]
 
 
 # ---------------------------------------------------------------------------------------------

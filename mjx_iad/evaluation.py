@@ -114,6 +114,14 @@ class LoopConfig:
         require_choice(self.action_anchor, ("planned", "tracked"), "LoopConfig.action_anchor", "anchor")
         require_choice(self.part_map, ("held", "mask"), "LoopConfig.part_map", "mapping")
         require_choice(self.state_update, ("predicted", "observed"), "LoopConfig.state_update", "update")
+        if self.anticipation.end_state_rule == "observed" and self.state_update != "observed":
+            raise InputError(
+                None,
+                "AnticipationConfig.end_state_rule",
+                "'observed' ends a phase on the executed action's observed motion, which only "
+                "state_update 'observed' has before the next action is planned",
+                "add --state-update observed, or use end_state_rule 'token'",
+            )
         if self.state_update == "observed" and self.action_anchor != "planned":
             raise InputError(
                 None,
@@ -402,14 +410,19 @@ class ObservedStates:
         self.prep, self.cfg = prep, cfg
         self.pairs: list[tuple] = []
 
-    def __call__(self, advance) -> tuple[np.ndarray, np.ndarray]:
+    def __call__(self, advance) -> tuple[np.ndarray, np.ndarray, bool]:
+        """Execute ``advance`` (anticipation.Advance); the next state (xyz', normal') and whether the
+        action left its point still (observed displacement of p below ``still_distance``)."""
         from mjx_iad.anticipation import move_part
+        from mjx_iad.geometry import apply_transform
 
         action = self.prep.scene.act(advance.position, advance.direction)
         region = _subset(advance.xyz[advance.mask], self.cfg.trajectory_points, self.prep.seed)
         motion = _Observer(self.prep.scene, self.cfg, region)(action, advance.transform)
         self.pairs.append((action, motion))
-        return move_part(motion, advance.xyz, advance.normal, advance.mask, xp=np)
+        shift = float(np.linalg.norm(apply_transform(motion, advance.position) - advance.position))
+        still = shift < self.cfg.anticipation.still_distance
+        return (*move_part(motion, advance.xyz, advance.normal, advance.mask, xp=np), still)
 
     def by_part(self, plan) -> list[list[tuple]]:
         out, start = [], 0

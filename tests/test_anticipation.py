@@ -96,6 +96,12 @@ def test_end_state_rules():
     at = dataclasses.replace(hazard, end_state_threshold=0.599)
     assert anticipation.end_state_reached([0.5, 0.2], at)
     assert not anticipation.end_state_reached([0.5, 0.2], dataclasses.replace(at, end_state_threshold=0.601))
+    # "observed": the token, or the executed action left its point still.
+    observed = AnticipationConfig(end_state_rule="observed")
+    assert not anticipation.end_state_reached(unsure, observed, still=False)
+    assert anticipation.end_state_reached(unsure, observed, still=True)
+    assert anticipation.end_state_reached(sharp, observed, still=False)  # the token still counts
+    assert not anticipation.end_state_reached(unsure, token, still=True)  # only "observed" reads it
 
 
 def _blobs(rng, centres, per, spread, noise):

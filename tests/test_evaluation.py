@@ -155,8 +155,10 @@ def test_ours_loop_with_the_shipped_checkpoint(cabinet_bench, tmp_path):
     _assert_drawers_flagged(tmp_path)
 
 
-def test_ours_wiring_with_a_random_prior(cabinet_bench, tmp_path):
-    """The 'ours' path end to end (plan -> execute -> map -> score) with an untrained network: wiring only."""
+@pytest.mark.parametrize("state_update, end_rule", [("predicted", "token"), ("observed", "observed")])
+def test_ours_wiring_with_a_random_prior(cabinet_bench, tmp_path, state_update, end_rule):
+    """The 'ours' path end to end (plan -> execute -> map -> score) with an untrained network: wiring
+    only; the plan made whole before execution (the paper), or action by action on observed states."""
     import jax
     import jax.numpy as jnp
 
@@ -181,8 +183,15 @@ def test_ours_wiring_with_a_random_prior(cabinet_bench, tmp_path):
         method="ours",
         observed="true",
         figures=False,
+        state_update=state_update,
         anticipation=AnticipationConfig(
-            first_points=32, later_points=16, directions=16, min_movability=0.0, max_steps=3, max_parts=2
+            first_points=32,
+            later_points=16,
+            directions=16,
+            min_movability=0.0,
+            max_steps=3,
+            max_parts=2,
+            end_state_rule=end_rule,
         ),
     )
     summary = evaluation.run_benchmark(
@@ -452,8 +461,11 @@ def test_observed_state_update_moves_the_mask_by_the_observed_motion(two_link_mo
 
         xyz, normal = np.asarray(cloud.xyz, np.float32), np.asarray(cloud.normal, np.float32)
         for _ in range(2):
-            new_xyz, new_normal = live(Advance("forward", i, xyz[i], pull, np.eye(4), xyz, normal, on_drawer))
+            new_xyz, new_normal, still = live(
+                Advance("forward", i, xyz[i], pull, np.eye(4), xyz, normal, on_drawer)
+            )
             action = live.pairs[-1][0]
+            assert not still  # the pull moved the drawer's point (> 1 cm)
             assert action.link == "link_0"  # the second pull found the drawer where it moved to
             shift = drawer_origin(action.qpos_after) - drawer_origin(action.qpos_before)
             assert np.linalg.norm(shift) > 0.05
@@ -530,3 +542,18 @@ def test_lever_band_picks_the_middle_quantiles_and_is_never_empty():
     assert set(good) == set(np.flatnonzero((lever >= lo) & (lever <= hi))) and len(good) == 41
     two = np.array([0.0969, 0.3196])
     assert lever_band(two, (0.3, 0.7)).tolist() == [0, 1]  # quantiles 0.164 and 0.252: between the two
+
+
+def test_observed_rules_need_the_observed_state_update():
+    from converters.errors import InputError
+    from mjx_iad import evaluation
+    from mjx_iad.anticipation import AnticipationConfig
+
+    observed_end = AnticipationConfig(end_state_rule="observed")
+    with pytest.raises(InputError, match="state_update 'observed'"):
+        evaluation.LoopConfig(anticipation=observed_end)
+    with pytest.raises(InputError, match="'tracked' has no meaning"):
+        evaluation.LoopConfig(state_update="observed", action_anchor="tracked")
+    with pytest.raises(InputError, match="use one of predicted, observed"):
+        evaluation.LoopConfig(state_update="imagined")
+    evaluation.LoopConfig(state_update="observed", anticipation=observed_end)  # the valid pair
