@@ -13,6 +13,12 @@ and prints, per run folder given:
 - **travel**: the median distance the part's centroid is anticipated to move, and observed to move,
   from the start of its examination to its end (normal and anomalous parts apart), and the median
   number of actions per predicted part;
+- **steps** of the predicted parts mapped to *normal* parts, action by action (the centroid's step
+  under the anticipated and the observed motion): where the part moved (observed step > 2 cm), the
+  angle between the two steps and their lengths; where it did not (observed step < 1 cm), the share
+  of steps anticipated to move more than 2 cm (motion anticipated past a stop), and what those
+  actions held (a static body, nothing near the point, another part, the part with the cup detaching,
+  the part at an end state, the part);
 - the same AUROC with the predicted parts mapped by the body their actions held (``evaluate.py
   --part-map held``), recomputed from the recorded actions without rerunning.
 
@@ -118,6 +124,66 @@ def auroc_table(rows: list[dict]) -> dict:
     return out
 
 
+def step_agreement(results: list[dict], moved: float = 0.02, still: float = 0.01) -> dict:
+    """Anticipated vs observed centroid steps of the predicted parts mapped to normal parts.
+
+    A step is the centroid's displacement (camera frame, metres) over one action along the recorded
+    ``trajectory``. Over steps whose observed length exceeds ``moved``: the angle (degrees) between
+    the anticipated and the observed step (steps anticipated shorter than 5 mm have no direction and
+    are left out), and both lengths; over steps observed shorter than ``still``: the share anticipated
+    longer than ``moved``, and what the actions of those held (``why``: shares of static / void /
+    other part / detached / end state / part).
+    """
+    angles, anticipated, observed, past_stop, why = [], [], [], [], Counter()
+    for res in results:
+        labels = {gt["part"]: int(gt["label"]) for gt in res["parts"]}
+        for part, acts in zip(res["predicted_parts"], actions_by_part(res), strict=True):
+            if part["link"] is None or labels[part["link"]] != 0:
+                continue
+            t = part["trajectory"]
+            start = np.asarray(t["start"])[None]  # (1, 3)
+            da = np.diff(np.concatenate([start, np.asarray(t["anticipated"])]), axis=0)  # (T, 3)
+            do = np.diff(np.concatenate([start, np.asarray(t["observed"])]), axis=0)  # (T, 3)
+            la, lo = np.linalg.norm(da, axis=1), np.linalg.norm(do, axis=1)
+            for a, o, na, no, act in zip(da, do, la, lo, acts, strict=True):
+                if no > moved:
+                    anticipated.append(na)
+                    observed.append(no)
+                    if na > 0.005:
+                        angles.append(np.degrees(np.arccos(np.clip(a @ o / (na * no), -1.0, 1.0))))
+                elif no < still:
+                    past_stop.append(na > moved)
+                    if na > moved:
+                        why[_held(act, part["link"])] += 1
+    nan = float("nan")
+    return {
+        "moving_steps": len(observed),
+        "angle_median": float(np.median(angles)) if angles else nan,
+        "within_45": float(np.mean(np.asarray(angles) < 45.0)) if angles else nan,
+        "anticipated_median": float(np.median(anticipated)) if anticipated else nan,
+        "observed_median": float(np.median(observed)) if observed else nan,
+        "still_steps": len(past_stop),
+        "anticipated_past_stop": float(np.mean(past_stop)) if past_stop else nan,
+        "past_stop_held": {k: why[k] / max(sum(why.values()), 1) for k in HELD},
+    }
+
+
+HELD = ("static", "void", "other", "detached", "end_state", "part")
+
+
+def _held(action: dict, link: str) -> str:
+    """What an action of a predicted part mapped to ``link`` held, one of HELD (first that applies)."""
+    if action["void"]:
+        return "void"
+    if action["link"] is None:
+        return "static"
+    if action["link"] != link:
+        return "other"
+    if action["detached"]:
+        return "detached"
+    return "end_state" if action["end_state"] else "part"
+
+
 def report(results: list[dict]) -> dict:
     """Coverage, action outcomes, travel and AUROC (both mappings) of one run's results."""
     actions = [a for res in results for a in res["actions"]]
@@ -162,6 +228,7 @@ def report(results: list[dict]) -> dict:
         "stop_reasons": dict(Counter(res.get("stop_reason", "") for res in results)),
         "travel_normal": {"anticipated": median(travel[0][0]), "observed": median(travel[0][1])},
         "travel_anomalous": {"anticipated": median(travel[1][0]), "observed": median(travel[1][1])},
+        "steps_normal": step_agreement(results),
     }
 
 
@@ -187,6 +254,15 @@ def _print(run: str, r: dict) -> None:
     print(
         f"  centroid travel (median, m): normal anticipated {tn['anticipated']:.3f} / observed "
         f"{tn['observed']:.3f}; anomalous {ta['anticipated']:.3f} / {ta['observed']:.3f}"
+    )
+    st = r["steps_normal"]
+    print(
+        f"  steps of normal parts: {st['moving_steps']} moved > 2 cm, anticipated direction within "
+        f"{st['angle_median']:.0f} deg (median; {100 * st['within_45']:.0f}% within 45 deg), step "
+        f"{st['anticipated_median']:.3f} m anticipated / {st['observed_median']:.3f} m observed; "
+        f"{st['still_steps']} still (< 1 cm), {100 * st['anticipated_past_stop']:.0f}% of them "
+        "anticipated to move > 2 cm; their actions held: "
+        + ", ".join(f"{k} {100 * v:.0f}%" for k, v in st["past_stop_held"].items())
     )
 
 

@@ -557,3 +557,35 @@ def test_observed_rules_need_the_observed_state_update():
     with pytest.raises(InputError, match="use one of predicted, observed"):
         evaluation.LoopConfig(state_update="imagined")
     evaluation.LoopConfig(state_update="observed", anticipation=observed_end)  # the valid pair
+
+
+def test_loop_report_step_agreement_by_hand():
+    """Two normal-part steps and one anomalous: the moving step's angle and lengths, the still step
+    anticipated to move; the anomalous part and the static-voting part are left out."""
+    sys.path.insert(0, str(ROOT / "bench"))
+    import loop_report
+
+    traj = {  # centroid: moves 0.1 m along x (anticipated along x+y at 45 deg), then stays (anticipated on)
+        "start": [0.0, 0.0, 5.0],
+        "anticipated": [[0.1, 0.1, 5.0], [0.1, 0.15, 5.0]],
+        "observed": [[0.1, 0.0, 5.0], [0.1, 0.0, 5.0]],
+    }
+    other = {"start": [0.0, 0.0, 5.0], "anticipated": [[0.0, 0.0, 5.0]], "observed": [[0.3, 0.0, 5.0]]}
+    pull = {"void": False, "link": "door", "detached": False, "end_state": False}
+    res = {
+        "actions": [pull, dict(pull, link=None), dict(pull, link="lid"), dict(pull, link=None)],
+        "parts": [{"part": "door", "label": 0}, {"part": "lid", "label": 1}],
+        "predicted_parts": [
+            {"link": "door", "steps": 2, "trajectory": traj},
+            {"link": "lid", "steps": 1, "trajectory": other},
+            {"link": None, "steps": 1, "trajectory": other},
+        ],
+    }
+    st = loop_report.step_agreement([res])
+    assert st["moving_steps"] == 1 and st["still_steps"] == 1
+    assert st["angle_median"] == pytest.approx(45.0)
+    assert st["within_45"] == 0.0  # 45 is not < 45
+    assert st["anticipated_median"] == pytest.approx(np.hypot(0.1, 0.1))
+    assert st["observed_median"] == pytest.approx(0.1)
+    assert st["anticipated_past_stop"] == 1.0  # 5 cm anticipated where it stayed ...
+    assert st["past_stop_held"]["static"] == 1.0  # ... because the second pull held the static body
