@@ -118,14 +118,6 @@ def _parser() -> argparse.ArgumentParser:
         "AnticipationConfig.min_movability)",
     )
     ap.add_argument(
-        "--interior-neighbours",
-        type=int,
-        default=None,
-        help="after a part's first step, draw candidate points only where this many nearest neighbours "
-        "are in the predicted mask too (0 = the whole mask, the paper; default "
-        "AnticipationConfig.interior_neighbours)",
-    )
-    ap.add_argument(
         "--end-state-rule",
         choices=("token", "hazard", "observed"),
         default=None,
@@ -228,7 +220,7 @@ def main(argv: list[str] | None = None) -> int:
 
     chosen = {
         k: getattr(args, k)
-        for k in ("temperature", "min_movability", "end_state_rule", "interior_neighbours")
+        for k in ("temperature", "min_movability", "end_state_rule")
         if getattr(args, k) is not None
     }
     try:

@@ -96,10 +96,6 @@ class AnticipationConfig:
     reversal: bool = True  # then drive the part back to its other end state
     max_parts: int = 8
     min_unexamined_fraction: float = 0.02  # stop when fewer points are unexamined
-    # After a part's first step, draw candidates only among B+ points whose this many nearest
-    # neighbours (in S_t) all lie in B+ too (0: all of B+, the paper): a point at the mask's edge is
-    # as likely the static frame beside the part as the part (B+ itself where none is interior).
-    interior_neighbours: int = 0
 
     def __post_init__(self):
         from converters.errors import InputError, require_choice
@@ -117,13 +113,6 @@ class AnticipationConfig:
                 f"temperature must be positive and min_movability not negative (got {self.temperature}, "
                 f"{self.min_movability})",
                 "use lambda_T > 0 (the paper's 0.3) and an Omega floor >= 0",
-            )
-        if self.interior_neighbours < 0:
-            raise InputError(
-                None,
-                "AnticipationConfig.interior_neighbours",
-                f"got {self.interior_neighbours}",
-                "use 0 or more",
             )
         if min(self.first_points, self.later_points, self.directions, self.max_steps, self.max_parts) < 1:
             raise InputError(
@@ -243,18 +232,6 @@ def dbscan_labels(features: np.ndarray, cfg: AnticipationConfig, rng: np.random.
         rest[sub] = False
         labels[rest & hit] = db.labels_[cores][nearest[rest & hit]]
     return labels
-
-
-def interior(xyz: np.ndarray, mask: np.ndarray, neighbours: int) -> np.ndarray:
-    """(N,) bool: the mask's points whose ``neighbours`` nearest other points (xyz (N, 3)) are all in
-    the mask; the mask itself where ``neighbours`` is 0 or no point is interior."""
-    if neighbours <= 0 or mask.sum() <= neighbours:
-        return mask
-    from scipy.spatial import cKDTree
-
-    _, idx = cKDTree(xyz).query(xyz, neighbours + 1)  # (N, k + 1): itself first
-    inner = mask & mask[idx[:, 1:]].all(axis=1)
-    return inner if inner.any() else mask
 
 
 def end_state_reached(end_probabilities, cfg: AnticipationConfig, still: bool | None = None) -> bool:
@@ -571,9 +548,7 @@ def _planner(
                 req = _Request(
                     xyz,
                     np.concatenate([rgb, normal], -1),
-                    (
-                        memory.current if first else interior(xyz, memory.current, cfg.interior_neighbours)
-                    ).astype(np.float32),
+                    memory.current.astype(np.float32),
                     -1 if first else last.cloud_index,
                     cfg.first_points if first else cfg.later_points,
                     int(rng.integers(2**31)),

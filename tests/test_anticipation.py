@@ -417,27 +417,3 @@ def test_shipped_prior_opens_the_drawer_within_tmax(two_link_model):
     assert max(q) >= lo + 0.9 * (hi - lo), (
         f"drawer opened to {max(q):.3f} of [{lo}, {hi}] in {len(q) - 1} actions"
     )
-
-
-def test_interior_keeps_mask_points_whose_neighbours_are_all_in_the_mask():
-    """A 10 x 10 unit grid with the left 5 columns masked: the interior (the 4 nearest neighbours all
-    masked) leaves out the masked column beside the unmasked half and every unmasked point; checked
-    against a brute-force neighbour search where the 4 nearest are unambiguous."""
-    xs, ys = np.meshgrid(np.arange(10.0), np.arange(10.0), indexing="ij")
-    xyz = np.stack([xs.ravel(), ys.ravel(), np.zeros(100)], -1)
-    mask = xyz[:, 0] < 5
-    k = 4
-    got = anticipation.interior(xyz, mask, k)
-    d = np.linalg.norm(xyz[:, None] - xyz[None], axis=-1) + np.eye(100) * 1e9
-    want = np.array([mask[i] and mask[np.argsort(d[i], kind="stable")[:k]].all() for i in range(100)])
-    # Ties at equal distance make the k nearest ambiguous: compare only where the k-th and (k+1)-th
-    # distances differ.
-    srt = np.sort(d, axis=1)
-    clear = srt[:, k - 1] < srt[:, k]
-    np.testing.assert_array_equal(got[clear], want[clear])
-    assert not got[xyz[:, 0] == 4].any() and got[(xyz[:, 0] == 2) & (xyz[:, 1] == 5)]
-    assert not (got & ~mask).any()
-    np.testing.assert_array_equal(anticipation.interior(xyz, mask, 0), mask)
-    lone = np.zeros(100, bool)
-    lone[0] = True
-    np.testing.assert_array_equal(anticipation.interior(xyz, lone, k), lone)  # none interior: the mask

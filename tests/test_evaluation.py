@@ -514,19 +514,13 @@ def test_cli_help_lists_every_flag(capsys):
         "--part-map",
         "--action-anchor",
         "--state-update",
-        "--interior-neighbours",
     ):
         assert flag in text
 
 
 @pytest.mark.parametrize(
     "args",
-    [
-        ["--temperature", "0"],
-        ["--temperature", "-1"],
-        ["--min-movability", "-0.1"],
-        ["--interior-neighbours", "-1"],
-    ],
+    [["--temperature", "0"], ["--temperature", "-1"], ["--min-movability", "-0.1"]],
 )
 def test_cli_refuses_bad_anticipation_values(args, tmp_path, capsys):
     import evaluate
