@@ -409,6 +409,9 @@ class ObservedStates:
     def __init__(self, prep: Prepared, cfg: LoopConfig):
         self.prep, self.cfg = prep, cfg
         self.pairs: list[tuple] = []
+        # The objects of a batch are planned together: a failure while executing one object's action
+        # is kept here (and reported for that object alone), and its plan runs on without executing.
+        self.error: str | None = None
 
     def __call__(self, advance) -> tuple[np.ndarray, np.ndarray, bool]:
         """Execute ``advance`` (anticipation.Advance); the next state (xyz', normal') and whether the
@@ -416,9 +419,15 @@ class ObservedStates:
         from mjx_iad.anticipation import move_part
         from mjx_iad.geometry import apply_transform
 
-        action = self.prep.scene.act(advance.position, advance.direction)
-        region = _subset(advance.xyz[advance.mask], self.cfg.trajectory_points, self.prep.seed)
-        motion = _Observer(self.prep.scene, self.cfg, region)(action, advance.transform)
+        if self.error is not None:
+            return advance.xyz, advance.normal, True
+        try:
+            action = self.prep.scene.act(advance.position, advance.direction)
+            region = _subset(advance.xyz[advance.mask], self.cfg.trajectory_points, self.prep.seed)
+            motion = _Observer(self.prep.scene, self.cfg, region)(action, advance.transform)
+        except Exception as e:  # noqa: BLE001 (any failure of this object's simulation or rendering)
+            self.error = f"executing an action failed ({type(e).__name__}: {e})"
+            return advance.xyz, advance.normal, True
         self.pairs.append((action, motion))
         shift = float(np.linalg.norm(apply_transform(motion, advance.position) - advance.position))
         still = shift < self.cfg.anticipation.still_distance
@@ -740,6 +749,8 @@ def evaluate_objects(
         try:
             if cfg.method == "ours":
                 plan = plans[i]
+                if live and live[i].error is not None:
+                    raise InputError(None, prep.row["id"], live[i].error, "check the object's model file")
                 parts, actions = run_ours(prep, plan, cfg, live[i].by_part(plan) if live else None)
                 extra = {"stop_reason": plan.stop_reason, "scoring_calls": plan.scoring_calls}
             elif cfg.method in BASELINES:

@@ -589,3 +589,31 @@ def test_loop_report_step_agreement_by_hand():
     assert st["observed_median"] == pytest.approx(0.1)
     assert st["anticipated_past_stop"] == 1.0  # 5 cm anticipated where it stayed ...
     assert st["past_stop_held"]["static"] == 1.0  # ... because the second pull held the static body
+
+
+def test_observed_states_keep_a_failing_object_to_itself(two_link_model, monkeypatch):
+    """A simulation failure while one object's action runs is recorded for that object; its planner
+    gets its state back unchanged (still) instead of the whole batch stopping."""
+    from mjx_iad import evaluation
+    from mjx_iad.anticipation import Advance
+    from mjx_iad.execution import Scene
+
+    with Scene(two_link_model, (200.0, 30.0)) as scene:
+        cloud = scene.cloud(256, 0)
+        prep = evaluation.Prepared({"id": "cab"}, scene, cloud, 0, 0.0)
+        live = evaluation.ObservedStates(
+            prep, evaluation.LoopConfig(observed="true", state_update="observed")
+        )
+
+        def broken(*args, **kwargs):
+            raise RuntimeError("mj_step: simulation unstable")
+
+        monkeypatch.setattr(scene, "act", broken)
+        xyz, normal = np.asarray(cloud.xyz), np.asarray(cloud.normal)
+        mask = np.ones(len(xyz), bool)
+        for _ in range(2):
+            new_xyz, new_normal, still = live(
+                Advance("forward", 0, xyz[0], np.array([0.0, 0.0, -1.0]), np.eye(4), xyz, normal, mask)
+            )
+            assert still and new_xyz is xyz and new_normal is normal
+        assert live.pairs == [] and "RuntimeError: mj_step: simulation unstable" in live.error
