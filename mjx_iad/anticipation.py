@@ -60,6 +60,7 @@ import numpy as np
 
 from mjx_iad import geometry
 from mjx_iad.observe.pointcloud import systematic_sample
+from mjx_iad.sim.outcome import OutcomeConfig
 
 PHASES = ("forward", "overshoot", "reverse")
 
@@ -90,7 +91,7 @@ class AnticipationConfig:
     # observed motion moved p less than ``still_distance``): the part stopped, at an end state, against
     # a jam, or it was never a part.
     end_state_rule: str = "token"
-    still_distance: float = 0.01  # metres: the ASR's success displacement (OutcomeConfig)
+    still_distance: float = OutcomeConfig().success_displacement  # metres: the ASR's threshold
     max_steps: int = 15  # T_max: actions per part over all phases
     overshoot_steps: int = 1  # actions past the forward end state
     reversal: bool = True  # then drive the part back to its other end state
@@ -242,11 +243,10 @@ def end_state_reached(end_probabilities, cfg: AnticipationConfig, still: bool | 
     None where nothing was executed).
     """
     e = np.asarray(end_probabilities, np.float64)
-    if cfg.end_state_rule == "observed":
-        return bool(e[-1] > cfg.end_state_threshold) or bool(still)
-    if cfg.end_state_rule == "token":
-        return bool(e[-1] > cfg.end_state_threshold)
-    return bool(1.0 - np.prod(1.0 - e) > cfg.end_state_threshold)
+    if cfg.end_state_rule == "hazard":
+        return bool(1.0 - np.prod(1.0 - e) > cfg.end_state_threshold)
+    token = bool(e[-1] > cfg.end_state_threshold)
+    return token or (cfg.end_state_rule == "observed" and bool(still))
 
 
 def softmax_probabilities(omega: np.ndarray, temperature: float) -> np.ndarray:
@@ -673,12 +673,12 @@ def anticipate(
     whether the executed action left its point still (``end_state_rule="observed"`` ends a phase on
     it). The plan's steps keep the predicted motions either way. Called in plan order for each object.
     """
-    if prior.cfg.end_state_rule == "observed" and feedback is None:
+    cfg = prior.cfg
+    if cfg.end_state_rule == "observed" and feedback is None:
         raise ValueError(
             "end_state_rule 'observed' ends a phase on the executed action's observed motion: it needs "
             "the feedback hook (evaluate.py --state-update observed)"
         )
-    cfg = prior.cfg
     batch = batch or len(clouds)
     base = fibonacci_directions(cfg.directions)
     directions = [base @ random_rotation(np.random.default_rng([s, 7])).T for s in seeds]  # (U, 3) each
