@@ -1,0 +1,145 @@
+"""Does the motion prior find the movable parts in the AD loop's own input, the rendered S_0?
+
+The anticipation (docs/evaluation.md) starts every object with candidates drawn among ALL points of
+S_0 (B+ = 1 - B, B empty), keeps those with confidence >= ``min_confidence`` and Omega >=
+``min_movability``, and samples from softmax(Omega / temperature) (Eq. 8). This script runs exactly
+that first scoring call (``anticipation.Prior.score``: 1,000 candidate points x 128 directions on the
+cloud back-projected from the first rendered RGB-D frame of each benchmark object, the loop's camera
+and seed) and measures, per bundle, how much of the first action's probability lands on static bodies
+(the segmentation's labels, which the prior never sees):
+
+- ``static points``: the share of S_0 on static bodies (what a prior that cannot tell gets);
+- ``static passing``: the share of the candidates passing both filters that lie on static bodies;
+- ``static mass``: the softmax probability on static candidates (DBSCAN's noise removal aside);
+- ``static top 1%``: the share of static candidates among the 1% with the highest Omega;
+- Omega on static vs movable candidates: median, and the AUROC of Omega separating them
+  (scikit-learn; 50 = no separation).
+
+Means are over objects. Unlike ``bench/movability.py`` (engine clouds of fresh procedural objects),
+this is the benchmark's objects as the loop sees them.
+
+    python bench/first_step.py assets/checkpoints/motion_prior runs/train/motion_prior \\
+        --bench runs/bench_paper --per-category 2
+
+Run on CPU (headless EGL). ``--json FILE`` also writes every number.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("bundles", nargs="+", help="motion-prior bundles (folders with params.msgpack)")
+    ap.add_argument("--bench", type=Path, default=Path("runs/bench_paper"), help="benchmark folder")
+    ap.add_argument("--split", default="all", choices=("test_seen", "test_unseen", "all"), help="test split")
+    ap.add_argument("--per-category", type=int, default=2, help="objects per (split, category)")
+    ap.add_argument("--limit", type=int, default=None, help="at most this many objects")
+    ap.add_argument("--seed", type=int, default=0, help="the loop's seed (cameras, clouds, candidates)")
+    ap.add_argument("--json", type=Path, default=None, help="also write the numbers to this file")
+    return ap
+
+
+def first_step(prior, prep, directions: np.ndarray, seed: int) -> dict:
+    """The first scoring call of one object and its static-body shares (see the module docstring)."""
+    import jax
+    import jax.numpy as jnp
+    from sklearn.metrics import roc_auc_score
+
+    cfg, cloud = prior.cfg, prep.cloud
+    static = prep.scene.part_of_body[np.asarray(cloud.body) + 1] < 0  # (N,)
+    features = np.concatenate([cloud.rgb, cloud.normal], -1)  # (N, 6) as the planner feeds them
+    scores = prior.score(
+        prior.params,
+        jnp.asarray(cloud.xyz[None], jnp.float32),
+        jnp.asarray(features[None], jnp.float32),
+        jnp.ones((1, len(cloud.xyz)), jnp.float32),
+        jnp.asarray([-1], jnp.int32),
+        cfg.first_points,
+        jax.random.PRNGKey(seed)[None],
+        jnp.asarray(directions[None], jnp.float32),
+    )
+    index = np.asarray(scores.cloud_index[0])  # (P,)
+    confidence = np.asarray(scores.confidence[0]).reshape(-1)  # (P * U,)
+    omega = np.asarray(scores.movability[0]).reshape(-1)
+    on_static = np.repeat(static[index], directions.shape[0])  # (P * U,) point-major, as the grid
+    passed = (confidence >= cfg.min_confidence) & (omega >= cfg.min_movability)
+    weight = np.where(passed, np.exp((omega - omega.max()) / cfg.temperature), 0.0)
+    top = np.argsort(omega)[-max(1, len(omega) // 100) :]
+    both = on_static.any() and (~on_static).any()
+    return {
+        "static_points": float(static.mean()),
+        "static_passing": float(on_static[passed].mean()) if passed.any() else float("nan"),
+        "static_mass": float(weight[on_static].sum() / weight.sum()) if weight.sum() > 0 else float("nan"),
+        "static_top1": float(on_static[top].mean()),
+        "omega_static_median": float(np.median(omega[on_static])) if on_static.any() else float("nan"),
+        "omega_movable_median": float(np.median(omega[~on_static])) if (~on_static).any() else float("nan"),
+        "omega_auroc": float(100 * roc_auc_score(~on_static, omega)) if both else float("nan"),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    from converters.errors import InputError
+    from mjx_iad import anticipation, evaluation
+
+    manifest = args.bench / "manifest.jsonl"
+    if not manifest.is_file():
+        print(
+            f"first_step: error: {manifest} not found: build it with python -m mjx_iad.benchmark build",
+            file=sys.stderr,
+        )
+        return 2
+    rows = [json.loads(line) for line in manifest.read_text().splitlines() if line.strip()]
+    rows = evaluation.select_rows(rows, args.split, args.limit, args.per_category)
+    loop = evaluation.LoopConfig(seed=args.seed)
+    results: dict = {}
+    for path in args.bundles:
+        try:
+            prior = anticipation.Prior.load(path, loop.anticipation)
+        except InputError as e:
+            print(f"first_step: error: {e}", file=sys.stderr)
+            return 2
+        directions = anticipation.fibonacci_directions(prior.cfg.directions)
+        per_object = {}
+        for row in rows:
+            prep = evaluation.prepare(args.bench, row, loop, prior.num_points, prior.engine_config.camera)
+            try:
+                per_object[row["id"]] = first_step(prior, prep, directions, prep.seed)
+            finally:
+                prep.scene.close()
+        keys = next(iter(per_object.values())).keys()
+        results[path] = {
+            "objects": len(per_object),
+            "mean": {k: float(np.nanmean([o[k] for o in per_object.values()])) for k in keys},
+            "per_object": per_object,
+        }
+    print(
+        "| bundle | objects | static points | static passing | static mass | static top 1% | Omega static / movable (median) | Omega AUROC movable vs static |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
+    for path, r in results.items():
+        m = r["mean"]
+        print(
+            f"| {path} | {r['objects']} | {m['static_points']:.2f} | {m['static_passing']:.2f} | {m['static_mass']:.2f} "
+            f"| {m['static_top1']:.2f} | {m['omega_static_median']:.3f} / {m['omega_movable_median']:.3f} | {m['omega_auroc']:.1f} |"
+        )
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
