@@ -56,7 +56,6 @@ def first_step(prior, prep, directions: np.ndarray, seed: int) -> dict:
     """The first scoring call of one object and its static-body shares (see the module docstring)."""
     import jax
     import jax.numpy as jnp
-    from sklearn.metrics import roc_auc_score
 
     cfg, cloud = prior.cfg, prep.cloud
     static = prep.scene.part_of_body[np.asarray(cloud.body) + 1] < 0  # (N,)
@@ -72,21 +71,36 @@ def first_step(prior, prep, directions: np.ndarray, seed: int) -> dict:
         jnp.asarray(directions[None], jnp.float32),
     )
     index = np.asarray(scores.cloud_index[0])  # (P,)
-    confidence = np.asarray(scores.confidence[0]).reshape(-1)  # (P * U,)
-    omega = np.asarray(scores.movability[0]).reshape(-1)
     on_static = np.repeat(static[index], directions.shape[0])  # (P * U,) point-major, as the grid
-    passed = (confidence >= cfg.min_confidence) & (omega >= cfg.min_movability)
-    weight = np.where(passed, np.exp((omega - omega.max()) / cfg.temperature), 0.0)
+    shares = static_shares(
+        on_static,
+        np.asarray(scores.confidence[0]).reshape(-1),
+        np.asarray(scores.movability[0]).reshape(-1),
+        cfg,
+    )
+    return {"static_points": float(static.mean()), **shares}
+
+
+def static_shares(on_static: np.ndarray, confidence: np.ndarray, omega: np.ndarray, cfg) -> dict:
+    """Static-body shares of one candidate grid, flattened: on_static, confidence, omega (C,).
+
+    ``cfg``: the AnticipationConfig whose filters (min_confidence, min_movability) and temperature
+    the planner applies (DBSCAN's noise removal aside).
+    """
+    from sklearn.metrics import roc_auc_score
+
+    passed = (confidence >= cfg.min_confidence) & (omega >= cfg.min_movability)  # (C,)
+    weight = np.where(passed, np.exp((omega - omega.max()) / cfg.temperature), 0.0)  # Eq. 8, unnormalised
     top = np.argsort(omega)[-max(1, len(omega) // 100) :]
+    nan = float("nan")
     both = on_static.any() and (~on_static).any()
     return {
-        "static_points": float(static.mean()),
-        "static_passing": float(on_static[passed].mean()) if passed.any() else float("nan"),
-        "static_mass": float(weight[on_static].sum() / weight.sum()) if weight.sum() > 0 else float("nan"),
+        "static_passing": float(on_static[passed].mean()) if passed.any() else nan,
+        "static_mass": float(weight[on_static].sum() / weight.sum()) if weight.sum() > 0 else nan,
         "static_top1": float(on_static[top].mean()),
-        "omega_static_median": float(np.median(omega[on_static])) if on_static.any() else float("nan"),
-        "omega_movable_median": float(np.median(omega[~on_static])) if (~on_static).any() else float("nan"),
-        "omega_auroc": float(100 * roc_auc_score(~on_static, omega)) if both else float("nan"),
+        "omega_static_median": float(np.median(omega[on_static])) if on_static.any() else nan,
+        "omega_movable_median": float(np.median(omega[~on_static])) if (~on_static).any() else nan,
+        "omega_auroc": float(100 * roc_auc_score(~on_static, omega)) if both else nan,
     }
 
 

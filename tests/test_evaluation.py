@@ -617,3 +617,28 @@ def test_observed_states_keep_a_failing_object_to_itself(two_link_model, monkeyp
             )
             assert still and new_xyz is xyz and new_normal is normal
         assert live.pairs == [] and "RuntimeError: mj_step: simulation unstable" in live.error
+
+
+def test_first_step_static_shares_by_hand():
+    """bench/first_step.py's shares on a 4-candidate grid worked out by hand (temperature 1 / ln 2)."""
+    import math
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+    import first_step
+
+    from mjx_iad.anticipation import AnticipationConfig
+
+    cfg = AnticipationConfig(min_confidence=0.1, min_movability=0.02, temperature=1.0 / math.log(2.0))
+    on_static = np.array([True, True, False, False])
+    confidence = np.array([0.5, 0.05, 0.5, 0.5])  # candidate 1 fails the confidence filter
+    omega = np.array([0.02, 0.9, 1.02, 0.01])  # candidate 3 fails the movability floor
+    s = first_step.static_shares(on_static, confidence, omega, cfg)
+    # Passing: 0 (static) and 2 (movable); weights exp((Omega - 1.02) ln 2) = 2^(Omega - 1.02): 1/2 and 1.
+    assert s["static_passing"] == pytest.approx(0.5)
+    assert s["static_mass"] == pytest.approx(0.5 / 1.5)
+    assert s["static_top1"] == 0.0  # the single top-1% candidate is 2 (Omega 1.02), movable
+    assert s["omega_static_median"] == pytest.approx(0.46)
+    assert s["omega_movable_median"] == pytest.approx(0.515)
+    # Movable Omegas {1.02, 0.01} vs static {0.02, 0.9}: pairs won 1.02 > both, 0.01 > neither -> 50%.
+    assert s["omega_auroc"] == pytest.approx(50.0)
