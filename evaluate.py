@@ -144,6 +144,15 @@ def _parser() -> argparse.ArgumentParser:
         "anticipation starts from the state the object is really in (default LoopConfig.state_update)",
     )
     ap.add_argument(
+        "--mask-update",
+        choices=("predicted", "observed"),
+        default=None,
+        help="with --state-update observed, the mask each action of ours keeps: predicted = the prior's; "
+        "observed = the prior's less the points the frame after the action shows left behind (still "
+        "where they were, not where the observed motion took them): static points next to a part "
+        "(default LoopConfig.mask_update)",
+    )
+    ap.add_argument(
         "--part-map",
         choices=("held", "mask"),
         default=None,
@@ -237,7 +246,7 @@ def main(argv: list[str] | None = None) -> int:
                 flow_region=args.flow_region,
                 **{
                     k: getattr(args, k)
-                    for k in ("part_map", "action_anchor", "state_update")
+                    for k in ("part_map", "action_anchor", "state_update", "mask_update")
                     if getattr(args, k)
                 },
                 anticipated_start=not args.no_anticipated_start,

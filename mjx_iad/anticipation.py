@@ -659,7 +659,7 @@ def anticipate(
     clouds: list[dict],
     seeds: list[int],
     batch: int | None = None,
-    feedback: Callable[[int, Advance], tuple[np.ndarray, np.ndarray, bool]] | None = None,
+    feedback: Callable[[int, Advance], tuple] | None = None,
 ) -> list[Plan]:
     """Plan every object of ``clouds`` (dicts with camera-frame ``xyz``, ``rgb``, ``normal`` (N, 3) arrays).
 
@@ -667,11 +667,13 @@ def anticipate(
     to the network as ONE batched call (padded to ``batch`` objects, default len(clouds), so the
     compiled shapes stay fixed), then the mask/state updates likewise.
 
-    ``feedback(i, advance) -> (xyz', normal', still)``, if given, replaces object i's imagined next
-    state (the predicted motion applied to the predicted mask, the paper's S_{t+1}) with one it
+    ``feedback(i, advance) -> (xyz', normal', still[, mask])``, if given, replaces object i's imagined
+    next state (the predicted motion applied to the predicted mask, the paper's S_{t+1}) with one it
     returns, e.g. after executing the action and moving the mask by the OBSERVED motion; ``still``:
     whether the executed action left its point still (``end_state_rule="observed"`` ends a phase on
-    it). The plan's steps keep the predicted motions either way. Called in plan order for each object.
+    it); ``mask`` (N,) bool, if returned, replaces the step's predicted mask in the part memory and
+    the plan. The plan's steps keep the predicted motions either way. Called in plan order for each
+    object.
     """
     cfg = prior.cfg
     if cfg.end_state_rule == "observed" and feedback is None:
@@ -727,7 +729,10 @@ def _fed_back(feedback, i: int, args: tuple, result: tuple) -> tuple:
     advance = Advance(
         phase, point, xyz[point].copy(), scores["directions"][direction_index], transform, xyz, normal, mask
     )
-    new_xyz, new_normal, still = feedback(i, advance)
+    out = feedback(i, advance)
+    new_xyz, new_normal, still = out[:3]
+    if len(out) > 3:  # the hook refined the mask (e.g. by the frame after the executed action)
+        mask = np.asarray(out[3], bool)
     return mask, np.asarray(new_xyz, np.float32), np.asarray(new_normal, np.float32), still
 
 

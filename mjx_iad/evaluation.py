@@ -100,6 +100,13 @@ class LoopConfig:
     # and S_{t+1} moves the mask by the OBSERVED motion (evaluation.ObservedStates), so the prior
     # anticipates every action's normal motion from the state the object is really in.
     state_update: str = "predicted"
+    # ours with state_update "observed": the mask the part memory keeps per action. "predicted": the
+    # prior's mask; "observed": the prior's mask less the points the frame after the action shows
+    # left behind (:func:`left_behind`: still where they were, and not where the observed motion
+    # would have taken them), so a mask that spills onto the static body next to a part does not
+    # send the part's later actions there, and the next state does not move those points.
+    mask_update: str = "predicted"
+    left_behind_tolerance: float = 0.03  # metres: a depth sample agrees with a point within this
     cloud_points: int = 4096  # S_0 size for the twin methods (ours uses the prior's training N)
     trajectory_points: int = 512  # part points whose trajectories are compared (seeded subset)
     # Oracle: points drawn among those whose lever (speed per unit joint motion) lies between these
@@ -131,6 +138,15 @@ class LoopConfig:
                 "use action_anchor 'planned'",
             )
         require_choice(self.flow_region, ("tracked", "moving"), "LoopConfig.flow_region", "region")
+        require_choice(self.mask_update, ("predicted", "observed"), "LoopConfig.mask_update", "update")
+        if self.mask_update == "observed" and self.state_update != "observed":
+            raise InputError(
+                None,
+                "LoopConfig.mask_update",
+                "'observed' refines each mask with the frame after its action, which only "
+                "state_update 'observed' has before the next action is planned",
+                "add --state-update observed, or use mask_update 'predicted'",
+            )
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -394,6 +410,36 @@ def run_ours(prep: Prepared, plan, cfg: LoopConfig, executed: list[list[tuple]] 
     return parts, actions
 
 
+def left_behind(
+    points_c: np.ndarray, motion: np.ndarray, frame_after, camera, tolerance: float
+) -> np.ndarray:
+    """(N,) bool: points the frame after an action shows where they were and not where ``motion`` took them.
+
+    points_c (N, 3) camera frame, before the action; motion (4, 4) the action's observed motion
+    (camera frame); frame_after its rendered frame (depth: camera z, metres). A point agrees with the
+    frame at q when the object pixel q projects to has depth within ``tolerance`` of q's z. A point
+    is left behind when it agrees at its own position, does not agree at its moved position, and
+    the motion moved it by more than ``tolerance``: a static point inside the mask of a part that
+    moved. A surface moving within its own plane (a drawer front sliding sideways) agrees at both
+    and stays in the mask; a point the moved part now hides agrees at neither and stays too.
+    """
+    from mjx_iad.execution import project_points
+    from mjx_iad.geometry import apply_transform
+
+    moved = apply_transform(motion, points_c)  # (N, 3)
+    h, w = frame_after.depth.shape
+
+    def agrees(q):  # (N, 3) -> (N,) bool
+        uv = np.floor(project_points(q, camera)).astype(np.int64)
+        inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+        r, c = np.clip(uv[:, 1], 0, h - 1), np.clip(uv[:, 0], 0, w - 1)
+        obj = inside & (frame_after.body[r, c] >= 0)
+        return obj & (np.abs(frame_after.depth[r, c] - q[:, 2]) < tolerance)
+
+    shift = np.linalg.norm(moved - points_c, axis=-1)
+    return agrees(points_c) & ~agrees(moved) & (shift > tolerance)
+
+
 class ObservedStates:
     """``state_update="observed"``: execute each planned action as soon as it is chosen, and give the
     planner the observed next state instead of the imagined one.
@@ -413,25 +459,38 @@ class ObservedStates:
         # is kept here (and reported for that object alone), and its plan runs on without executing.
         self.error: str | None = None
 
-    def __call__(self, advance) -> tuple[np.ndarray, np.ndarray, bool]:
-        """Execute ``advance`` (anticipation.Advance); the next state (xyz', normal') and whether the
-        action left its point still (observed displacement of p below ``still_distance``)."""
+    def __call__(self, advance) -> tuple[np.ndarray, np.ndarray, bool, np.ndarray]:
+        """Execute ``advance`` (anticipation.Advance); the next state (xyz', normal'), whether the
+        action left its point still (observed displacement of p below ``still_distance``) and the
+        mask the part memory keeps (``LoopConfig.mask_update``)."""
         from mjx_iad.anticipation import move_part
         from mjx_iad.geometry import apply_transform
 
         if self.error is not None:
-            return advance.xyz, advance.normal, True
+            return advance.xyz, advance.normal, True, advance.mask
         try:
             action = self.prep.scene.act(advance.position, advance.direction)
             region = _subset(advance.xyz[advance.mask], self.cfg.trajectory_points, self.prep.seed)
             motion = _Observer(self.prep.scene, self.cfg, region)(action, advance.transform)
         except Exception as e:  # noqa: BLE001 (any failure of this object's simulation or rendering)
             self.error = f"executing an action failed ({type(e).__name__}: {e})"
-            return advance.xyz, advance.normal, True
+            return advance.xyz, advance.normal, True, advance.mask
         self.pairs.append((action, motion))
         shift = float(np.linalg.norm(apply_transform(motion, advance.position) - advance.position))
         still = shift < self.cfg.anticipation.still_distance
-        return (*move_part(motion, advance.xyz, advance.normal, advance.mask, xp=np), still)
+        mask = advance.mask
+        if self.cfg.mask_update == "observed" and action.frame_after is not None:
+            behind = np.zeros_like(mask)
+            behind[mask] = left_behind(
+                advance.xyz[mask],
+                motion,
+                action.frame_after,
+                self.prep.scene.camera,
+                self.cfg.left_behind_tolerance,
+            )
+            behind[advance.point] = False  # the action point stays in its part's mask
+            mask = mask & ~behind
+        return (*move_part(motion, advance.xyz, advance.normal, mask, xp=np), still, mask)
 
     def by_part(self, plan) -> list[list[tuple]]:
         out, start = [], 0

@@ -155,8 +155,11 @@ def test_ours_loop_with_the_shipped_checkpoint(cabinet_bench, tmp_path):
     _assert_drawers_flagged(tmp_path)
 
 
-@pytest.mark.parametrize("state_update, end_rule", [("predicted", "token"), ("observed", "observed")])
-def test_ours_wiring_with_a_random_prior(cabinet_bench, tmp_path, state_update, end_rule):
+@pytest.mark.parametrize(
+    "state_update, end_rule, mask_update",
+    [("predicted", "token", "predicted"), ("observed", "observed", "observed")],
+)
+def test_ours_wiring_with_a_random_prior(cabinet_bench, tmp_path, state_update, end_rule, mask_update):
     """The 'ours' path end to end (plan -> execute -> map -> score) with an untrained network: wiring
     only; the plan made whole before execution (the paper), or action by action on observed states."""
     import jax
@@ -184,6 +187,7 @@ def test_ours_wiring_with_a_random_prior(cabinet_bench, tmp_path, state_update, 
         observed="true",
         figures=False,
         state_update=state_update,
+        mask_update=mask_update,
         anticipation=AnticipationConfig(
             first_points=32,
             later_points=16,
@@ -461,9 +465,10 @@ def test_observed_state_update_moves_the_mask_by_the_observed_motion(two_link_mo
 
         xyz, normal = np.asarray(cloud.xyz, np.float32), np.asarray(cloud.normal, np.float32)
         for _ in range(2):
-            new_xyz, new_normal, still = live(
+            new_xyz, new_normal, still, kept = live(
                 Advance("forward", i, xyz[i], pull, np.eye(4), xyz, normal, on_drawer)
             )
+            np.testing.assert_array_equal(kept, on_drawer)  # mask_update "predicted": the prior's mask
             action = live.pairs[-1][0]
             assert not still  # the pull moved the drawer's point (> 1 cm)
             assert action.link == "link_0"  # the second pull found the drawer where it moved to
@@ -486,6 +491,37 @@ def test_observed_state_update_moves_the_mask_by_the_observed_motion(two_link_mo
         assert parts[0]["link"] == "link_0" and parts[0]["score"] > 0.1  # anticipated still, observed opened
         with pytest.raises(RuntimeError, match="3 planned steps"):
             live.by_part(Plan([PartPlan(0, np.asarray(cloud.xyz), [step] * 3, on_drawer)], "max_parts", 3))
+
+
+def test_observed_mask_update_drops_the_static_points_of_a_spilling_mask(two_link_model):
+    """mask_update="observed": a mask over the whole cabinet, one pull of the drawer (true motion);
+    the kept mask holds the drawer (MuJoCo's segmentation) and drops the static points on faces across
+    the motion, and the next state moves only what was kept."""
+    from mjx_iad import evaluation
+    from mjx_iad.anticipation import Advance
+    from mjx_iad.execution import Scene
+
+    with Scene(two_link_model, (200.0, 30.0)) as scene:
+        cloud = scene.cloud(512, 0)
+        on_drawer = np.asarray(cloud.body) == scene.model.body("link_0").id - 1
+        i = int(np.flatnonzero(on_drawer)[5])
+        pull = np.array([-1.0, 0.0, 0.0]) @ scene.r_wc
+        prep = evaluation.Prepared({"id": "cab"}, scene, cloud, 0, 0.0)
+        cfg = evaluation.LoopConfig(
+            observed="true", state_update="observed", mask_update="observed", figures=False
+        )
+        xyz, normal = np.asarray(cloud.xyz, np.float32), np.asarray(cloud.normal, np.float32)
+        everything = np.ones(len(xyz), bool)
+        new_xyz, _, still, kept = evaluation.ObservedStates(prep, cfg)(
+            Advance("forward", i, xyz[i], pull, np.eye(4), xyz, normal, everything)
+        )
+        assert not still and kept[i]
+        assert kept[on_drawer].mean() > 0.9, kept[on_drawer].mean()
+        # Static faces across the drawer's motion (the carcass front) are told apart; faces along it
+        # (the carcass top and sides, which the sliding drawer leaves looking the same) stay.
+        across = ~on_drawer & (np.abs(normal @ pull) > 0.5)
+        assert across.sum() > 20 and kept[across].mean() < 0.2, (across.sum(), kept[across].mean())
+        np.testing.assert_array_equal(new_xyz[~kept], xyz[~kept])  # dropped points stay where they were
 
 
 def test_cli_help_lists_every_flag(capsys):
@@ -514,6 +550,7 @@ def test_cli_help_lists_every_flag(capsys):
         "--part-map",
         "--action-anchor",
         "--state-update",
+        "--mask-update",
     ):
         assert flag in text
 
@@ -612,9 +649,10 @@ def test_observed_states_keep_a_failing_object_to_itself(two_link_model, monkeyp
         xyz, normal = np.asarray(cloud.xyz), np.asarray(cloud.normal)
         mask = np.ones(len(xyz), bool)
         for _ in range(2):
-            new_xyz, new_normal, still = live(
+            new_xyz, new_normal, still, kept = live(
                 Advance("forward", 0, xyz[0], np.array([0.0, 0.0, -1.0]), np.eye(4), xyz, normal, mask)
             )
+            assert kept is mask
             assert still and new_xyz is xyz and new_normal is normal
         assert live.pairs == [] and "RuntimeError: mj_step: simulation unstable" in live.error
 
@@ -642,3 +680,45 @@ def test_first_step_static_shares_by_hand():
     assert s["omega_movable_median"] == pytest.approx(0.515)
     # Movable Omegas {1.02, 0.01} vs static {0.02, 0.9}: pairs won 1.02 > both, 0.01 > neither -> 50%.
     assert s["omega_auroc"] == pytest.approx(50.0)
+
+
+def test_left_behind_keeps_moving_and_sliding_points_drops_static_ones():
+    """A wall at z = 5 m and a door patch of it that moved 0.2 m toward the camera, by hand."""
+    from mjx_iad.evaluation import left_behind
+    from mjx_iad.execution import project_points
+    from mjx_iad.observe.camera import CameraConfig
+    from mjx_iad.observe.render import Frame
+
+    camera = CameraConfig(height=64, width=64)
+    depth = np.full((64, 64), 5.0, np.float32)
+    depth[:, 40:] = 4.8  # the door (columns 40-63) after the action
+    body = np.ones((64, 64), np.int32)
+    frame = Frame(np.zeros((64, 64, 3), np.uint8), depth, body, np.eye(3), np.zeros(3))
+    x_of = lambda col: (col + 0.5 - 32) * 5.0 / camera.focal  # noqa: E731 (x at z = 5 m of a pixel column)
+    points = np.array(
+        [
+            [x_of(10), 0.0, 5.0],  # wall: still there, not where the door's motion would take it
+            [x_of(50), 0.0, 5.0],  # door: its pixel now shows the door 0.2 m nearer
+        ]
+    )
+    toward = np.eye(4)
+    toward[2, 3] = -0.2
+    assert left_behind(points, toward, frame, camera, 0.03).tolist() == [True, False]
+    # Sliding within the wall's plane: the frame agrees at both places, so nothing is dropped.
+    slide = np.eye(4)
+    slide[0, 3] = 0.1
+    assert not left_behind(points[:1], slide, frame, camera, 0.03).any()
+    # A motion below the tolerance tells nothing.
+    tiny = np.eye(4)
+    tiny[2, 3] = -0.02
+    assert not left_behind(points[:1], tiny, frame, camera, 0.03).any()
+    assert np.floor(project_points(points, camera)[:, 0]).tolist() == [10, 50]
+
+
+def test_observed_mask_update_needs_the_observed_state_update():
+    from converters.errors import InputError
+    from mjx_iad import evaluation
+
+    with pytest.raises(InputError, match="mask_update"):
+        evaluation.LoopConfig(mask_update="observed")
+    assert evaluation.LoopConfig(mask_update="observed", state_update="observed").mask_update == "observed"
