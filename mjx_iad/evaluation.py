@@ -139,6 +139,13 @@ class LoopConfig:
             )
         require_choice(self.flow_region, ("tracked", "moving"), "LoopConfig.flow_region", "region")
         require_choice(self.mask_update, ("predicted", "observed"), "LoopConfig.mask_update", "update")
+        if not self.left_behind_tolerance > 0:
+            raise InputError(
+                None,
+                "LoopConfig.left_behind_tolerance",
+                f"must be a positive distance in metres (got {self.left_behind_tolerance})",
+                "use e.g. 0.03",
+            )
         if self.mask_update == "observed" and self.state_update != "observed":
             raise InputError(
                 None,

@@ -722,3 +722,5 @@ def test_observed_mask_update_needs_the_observed_state_update():
     with pytest.raises(InputError, match="mask_update"):
         evaluation.LoopConfig(mask_update="observed")
     assert evaluation.LoopConfig(mask_update="observed", state_update="observed").mask_update == "observed"
+    with pytest.raises(InputError, match="left_behind_tolerance"):
+        evaluation.LoopConfig(left_behind_tolerance=0.0)
