@@ -3,9 +3,11 @@
 The anticipation (docs/evaluation.md) starts every object with candidates drawn among ALL points of
 S_0 (B+ = 1 - B, B empty), keeps those with confidence >= ``min_confidence`` and Omega >=
 ``min_movability``, and samples from softmax(Omega / temperature) (Eq. 8). This script runs exactly
-that first scoring call (``anticipation.Prior.score``: 1,000 candidate points x 128 directions on the
-cloud back-projected from the first rendered RGB-D frame of each benchmark object, the loop's camera
-and seed) and measures, per bundle, how much of the first action's probability lands on static bodies
+that first scoring call (the planner's batched ``Prior.score``: 1,000 candidate points x 128
+directions on the cloud back-projected from the first rendered RGB-D frame of each benchmark object,
+the loop's camera and cloud seed; the directions are the unrotated Fibonacci sphere and the candidate
+draw is keyed by the object's seed, where the planner rotates the sphere per object and draws its own
+key) and measures, per bundle, how much of the first action's probability lands on static bodies
 (the segmentation's labels, which the prior never sees):
 
 - ``static points``: the share of S_0 on static bodies (what a prior that cannot tell gets);
@@ -54,30 +56,18 @@ def _parser() -> argparse.ArgumentParser:
 
 def first_step(prior, prep, directions: np.ndarray, seed: int) -> dict:
     """The first scoring call of one object and its static-body shares (see the module docstring)."""
-    import jax
-    import jax.numpy as jnp
+    from mjx_iad import anticipation
 
     cfg, cloud = prior.cfg, prep.cloud
     static = prep.scene.part_of_body[np.asarray(cloud.body) + 1] < 0  # (N,)
     features = np.concatenate([cloud.rgb, cloud.normal], -1)  # (N, 6) as the planner feeds them
-    scores = prior.score(
-        prior.params,
-        jnp.asarray(cloud.xyz[None], jnp.float32),
-        jnp.asarray(features[None], jnp.float32),
-        jnp.ones((1, len(cloud.xyz)), jnp.float32),
-        jnp.asarray([-1], jnp.int32),
-        cfg.first_points,
-        jax.random.PRNGKey(seed)[None],
-        jnp.asarray(directions[None], jnp.float32),
-    )
-    index = np.asarray(scores.cloud_index[0])  # (P,)
-    on_static = np.repeat(static[index], directions.shape[0])  # (P * U,) point-major, as the grid
-    shares = static_shares(
-        on_static,
-        np.asarray(scores.confidence[0]).reshape(-1),
-        np.asarray(scores.movability[0]).reshape(-1),
-        cfg,
-    )
+    # The planner's own batched scoring call: B+ = every point, no tracked point.
+    request = anticipation._Request(cloud.xyz, features, np.ones(len(cloud.xyz)), -1, cfg.first_points, seed)
+    scores = anticipation._score_batch(prior, [request], [directions], cfg.first_points)[0]
+    on_static = np.repeat(
+        static[scores["cloud_index"]], directions.shape[0]
+    )  # (P * U,) point-major, as the grid
+    shares = static_shares(on_static, scores["confidence"].reshape(-1), scores["movability"].reshape(-1), cfg)
     return {"static_points": float(static.mean()), **shares}
 
 

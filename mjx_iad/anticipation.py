@@ -659,7 +659,7 @@ def anticipate(
     clouds: list[dict],
     seeds: list[int],
     batch: int | None = None,
-    feedback: Callable[[int, Advance], tuple] | None = None,
+    feedback: Callable[[int, Advance], tuple[np.ndarray, np.ndarray, bool, np.ndarray]] | None = None,
 ) -> list[Plan]:
     """Plan every object of ``clouds`` (dicts with camera-frame ``xyz``, ``rgb``, ``normal`` (N, 3) arrays).
 
@@ -667,13 +667,13 @@ def anticipate(
     to the network as ONE batched call (padded to ``batch`` objects, default len(clouds), so the
     compiled shapes stay fixed), then the mask/state updates likewise.
 
-    ``feedback(i, advance) -> (xyz', normal', still[, mask])``, if given, replaces object i's imagined
+    ``feedback(i, advance) -> (xyz', normal', still, mask)``, if given, replaces object i's imagined
     next state (the predicted motion applied to the predicted mask, the paper's S_{t+1}) with one it
     returns, e.g. after executing the action and moving the mask by the OBSERVED motion; ``still``:
     whether the executed action left its point still (``end_state_rule="observed"`` ends a phase on
-    it); ``mask`` (N,) bool, if returned, replaces the step's predicted mask in the part memory and
-    the plan. The plan's steps keep the predicted motions either way. Called in plan order for each
-    object.
+    it); ``mask`` (N,) bool: the mask the part memory and the plan keep for the step (``advance.mask``
+    to keep the predicted one). The plan's steps keep the predicted motions either way. Called in
+    plan order for each object.
     """
     cfg = prior.cfg
     if cfg.end_state_rule == "observed" and feedback is None:
@@ -729,11 +729,8 @@ def _fed_back(feedback, i: int, args: tuple, result: tuple) -> tuple:
     advance = Advance(
         phase, point, xyz[point].copy(), scores["directions"][direction_index], transform, xyz, normal, mask
     )
-    out = feedback(i, advance)
-    new_xyz, new_normal, still = out[:3]
-    if len(out) > 3:  # the hook refined the mask (e.g. by the frame after the executed action)
-        mask = np.asarray(out[3], bool)
-    return mask, np.asarray(new_xyz, np.float32), np.asarray(new_normal, np.float32), still
+    new_xyz, new_normal, still, mask = feedback(i, advance)
+    return np.asarray(mask, bool), np.asarray(new_xyz, np.float32), np.asarray(new_normal, np.float32), still
 
 
 def _score_batch(

@@ -121,14 +121,30 @@ class LoopConfig:
         require_choice(self.action_anchor, ("planned", "tracked"), "LoopConfig.action_anchor", "anchor")
         require_choice(self.part_map, ("held", "mask"), "LoopConfig.part_map", "mapping")
         require_choice(self.state_update, ("predicted", "observed"), "LoopConfig.state_update", "update")
-        if self.anticipation.end_state_rule == "observed" and self.state_update != "observed":
-            raise InputError(
-                None,
+        require_choice(self.mask_update, ("predicted", "observed"), "LoopConfig.mask_update", "update")
+        # Options that read an executed action's observation before the next action is planned.
+        for active, element, what, instead in (
+            (
+                self.anticipation.end_state_rule == "observed",
                 "AnticipationConfig.end_state_rule",
-                "'observed' ends a phase on the executed action's observed motion, which only "
-                "state_update 'observed' has before the next action is planned",
-                "add --state-update observed, or use end_state_rule 'token'",
-            )
+                "ends a phase on the executed action's observed motion",
+                "end_state_rule 'token'",
+            ),
+            (
+                self.mask_update == "observed",
+                "LoopConfig.mask_update",
+                "refines each mask with the frame after its action",
+                "mask_update 'predicted'",
+            ),
+        ):
+            if active and self.state_update != "observed":
+                raise InputError(
+                    None,
+                    element,
+                    f"'observed' {what}, which only state_update 'observed' has before the next action "
+                    "is planned",
+                    f"add --state-update observed, or use {instead}",
+                )
         if self.state_update == "observed" and self.action_anchor != "planned":
             raise InputError(
                 None,
@@ -138,21 +154,12 @@ class LoopConfig:
                 "use action_anchor 'planned'",
             )
         require_choice(self.flow_region, ("tracked", "moving"), "LoopConfig.flow_region", "region")
-        require_choice(self.mask_update, ("predicted", "observed"), "LoopConfig.mask_update", "update")
         if not self.left_behind_tolerance > 0:
             raise InputError(
                 None,
                 "LoopConfig.left_behind_tolerance",
                 f"must be a positive distance in metres (got {self.left_behind_tolerance})",
                 "use e.g. 0.03",
-            )
-        if self.mask_update == "observed" and self.state_update != "observed":
-            raise InputError(
-                None,
-                "LoopConfig.mask_update",
-                "'observed' refines each mask with the frame after its action, which only "
-                "state_update 'observed' has before the next action is planned",
-                "add --state-update observed, or use mask_update 'predicted'",
             )
 
     def to_dict(self) -> dict:
@@ -486,7 +493,7 @@ class ObservedStates:
         shift = float(np.linalg.norm(apply_transform(motion, advance.position) - advance.position))
         still = shift < self.cfg.anticipation.still_distance
         mask = advance.mask
-        if self.cfg.mask_update == "observed" and action.frame_after is not None:
+        if self.cfg.mask_update == "observed":
             behind = np.zeros_like(mask)
             behind[mask] = left_behind(
                 advance.xyz[mask],
