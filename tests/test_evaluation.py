@@ -724,3 +724,14 @@ def test_observed_mask_update_needs_the_observed_state_update():
     assert evaluation.LoopConfig(mask_update="observed", state_update="observed").mask_update == "observed"
     with pytest.raises(InputError, match="left_behind_tolerance"):
         evaluation.LoopConfig(left_behind_tolerance=0.0)
+
+
+def test_first_step_names_a_missing_benchmark(tmp_path, capsys):
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+    import first_step
+
+    assert first_step.main(["assets/checkpoints/motion_prior", "--bench", str(tmp_path / "none")]) == 2
+    err = capsys.readouterr().err
+    assert "manifest.jsonl not found" in err and "mjx_iad.benchmark build" in err
