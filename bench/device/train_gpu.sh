@@ -2,6 +2,12 @@
 # RESUME=1 continues the run in runs/gpu (carried back from an earlier call) instead of starting one.
 # EXTRA: more train.py flags (e.g. EXTRA="--size small --points 512"); BENCH=1 first times the
 # backbone's gradient variants (bench/backbone_step.py, about a minute) and takes that from the budget.
+# On a cold H100 the gpu preset's set-up (330 training + 100 validation objects, compiles, the first
+# validation pass) took 238 s before its first step (2026-12-21): a smaller BUDGET trains nothing.
+if [ "${BUDGET:-530}" -lt 300 ]; then
+  echo "BUDGET=${BUDGET} s is below the ~240 s the gpu preset needs before its first step; use BUDGET >= 300" >&2
+  exit 2
+fi
 set -x
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
 R=$OUT/r; mkdir -p $R
