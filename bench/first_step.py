@@ -64,9 +64,8 @@ def first_step(prior, prep, directions: np.ndarray, seed: int) -> dict:
     # The planner's own batched scoring call: B+ = every point, no tracked point.
     request = anticipation._Request(cloud.xyz, features, np.ones(len(cloud.xyz)), -1, cfg.first_points, seed)
     scores = anticipation._score_batch(prior, [request], [directions], cfg.first_points)[0]
-    on_static = np.repeat(
-        static[scores["cloud_index"]], directions.shape[0]
-    )  # (P * U,) point-major, as the grid
+    # (P * U,) point-major, as the grid
+    on_static = np.repeat(static[scores["cloud_index"]], directions.shape[0])
     shares = static_shares(on_static, scores["confidence"].reshape(-1), scores["movability"].reshape(-1), cfg)
     return {"static_points": float(static.mean()), **shares}
 
@@ -79,14 +78,18 @@ def static_shares(on_static: np.ndarray, confidence: np.ndarray, omega: np.ndarr
     """
     from sklearn.metrics import roc_auc_score
 
-    passed = (confidence >= cfg.min_confidence) & (omega >= cfg.min_movability)  # (C,)
-    weight = np.where(passed, np.exp((omega - omega.max()) / cfg.temperature), 0.0)  # Eq. 8, unnormalised
+    from mjx_iad.anticipation import passes_filters, softmax_probabilities
+
+    passed = passes_filters(confidence, omega, cfg)  # (C,)
     top = np.argsort(omega)[-max(1, len(omega) // 100) :]
     nan = float("nan")
     both = on_static.any() and (~on_static).any()
+    mass = nan
+    if passed.any():  # Eq. 8 over the passing candidates
+        mass = float(softmax_probabilities(omega[passed], cfg.temperature)[on_static[passed]].sum())
     return {
         "static_passing": float(on_static[passed].mean()) if passed.any() else nan,
-        "static_mass": float(weight[on_static].sum() / weight.sum()) if weight.sum() > 0 else nan,
+        "static_mass": mass,
         "static_top1": float(on_static[top].mean()),
         "omega_static_median": float(np.median(omega[on_static])) if on_static.any() else nan,
         "omega_movable_median": float(np.median(omega[~on_static])) if (~on_static).any() else nan,

@@ -249,6 +249,12 @@ def end_state_reached(end_probabilities, cfg: AnticipationConfig, still: bool | 
     return token or (cfg.end_state_rule == "observed" and bool(still))
 
 
+def passes_filters(confidence: np.ndarray, omega: np.ndarray, cfg: AnticipationConfig) -> np.ndarray:
+    """Bool mask of the candidates that pass the first filtering stage: confidence >= ``min_confidence``
+    and movability Omega >= ``min_movability`` (same shapes as the inputs)."""
+    return (confidence >= cfg.min_confidence) & (omega >= cfg.min_movability)
+
+
 def softmax_probabilities(omega: np.ndarray, temperature: float) -> np.ndarray:
     """Eq. 8: exp(Omega / T) normalised (stable: the maximum is subtracted first)."""
     z = (omega - omega.max()) / temperature
@@ -289,7 +295,7 @@ def select_action(
     """
     shape = confidence.shape
     conf, om, feat = confidence.reshape(-1), omega.reshape(-1), features.reshape(-1, features.shape[-1])
-    passed = np.flatnonzero((conf >= cfg.min_confidence) & (om >= cfg.min_movability))
+    passed = np.flatnonzero(passes_filters(conf, om, cfg))
     if len(passed) == 0:
         return None
     labels = dbscan_labels(feat[passed], cfg, rng)

@@ -660,9 +660,8 @@ def test_observed_states_keep_a_failing_object_to_itself(two_link_model, monkeyp
 def test_first_step_static_shares_by_hand():
     """bench/first_step.py's shares on a 4-candidate grid worked out by hand (temperature 1 / ln 2)."""
     import math
-    import sys
 
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+    sys.path.insert(0, str(ROOT / "bench"))
     import first_step
 
     from mjx_iad.anticipation import AnticipationConfig
@@ -727,9 +726,7 @@ def test_observed_mask_update_needs_the_observed_state_update():
 
 
 def test_first_step_names_a_missing_benchmark(tmp_path, capsys):
-    import sys
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+    sys.path.insert(0, str(ROOT / "bench"))
     import first_step
 
     assert first_step.main(["assets/checkpoints/motion_prior", "--bench", str(tmp_path / "none")]) == 2
