@@ -111,6 +111,13 @@ def _parser() -> argparse.ArgumentParser:
         "AnticipationConfig.temperature)",
     )
     ap.add_argument(
+        "--min-confidence",
+        type=float,
+        default=None,
+        help="candidates whose predicted confidence c_a is below this are dropped before the choice "
+        "(the paper's first filter, 0.1; default AnticipationConfig.min_confidence)",
+    )
+    ap.add_argument(
         "--min-movability",
         type=float,
         default=None,
@@ -229,7 +236,7 @@ def main(argv: list[str] | None = None) -> int:
 
     chosen = {
         k: getattr(args, k)
-        for k in ("temperature", "min_movability", "end_state_rule")
+        for k in ("temperature", "min_confidence", "min_movability", "end_state_rule")
         if getattr(args, k) is not None
     }
     try:

@@ -122,6 +122,13 @@ class AnticipationConfig:
                 "point, direction, step and part counts must be >= 1",
                 "use positive counts",
             )
+        if not 0.0 <= self.min_confidence < 1.0:
+            raise InputError(
+                None,
+                "AnticipationConfig",
+                f"min_confidence must lie in [0, 1) (got {self.min_confidence}): c_a is a sigmoid output",
+                "use the paper's 0.1, or 0 to keep every candidate",
+            )
 
 
 # ---------------------------------------------------------------------------------------------

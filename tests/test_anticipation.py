@@ -34,6 +34,8 @@ SMALL = AnticipationConfig(first_points=32, later_points=16, directions=24, max_
         {"temperature": 0.0},
         {"temperature": -0.3},
         {"min_movability": -0.01},
+        {"min_confidence": 1.0},
+        {"min_confidence": -0.1},
         {"movability_frame": "world"},
         {"end_state_rule": "first"},
     ],

@@ -545,6 +545,7 @@ def test_cli_help_lists_every_flag(capsys):
         "--seed",
         "--frames-per-action",
         "--temperature",
+        "--min-confidence",
         "--min-movability",
         "--end-state-rule",
         "--part-map",
@@ -557,7 +558,13 @@ def test_cli_help_lists_every_flag(capsys):
 
 @pytest.mark.parametrize(
     "args",
-    [["--temperature", "0"], ["--temperature", "-1"], ["--min-movability", "-0.1"]],
+    [
+        ["--temperature", "0"],
+        ["--temperature", "-1"],
+        ["--min-movability", "-0.1"],
+        ["--min-confidence", "1"],
+        ["--min-confidence", "-0.5"],
+    ],
 )
 def test_cli_refuses_bad_anticipation_values(args, tmp_path, capsys):
     import evaluate

@@ -8,6 +8,11 @@ if [ "${BUDGET:-530}" -lt 300 ]; then
   echo "BUDGET=${BUDGET} s is below the ~240 s the gpu preset needs before its first step; use BUDGET >= 300" >&2
   exit 2
 fi
+# A persistent compilation cache in the (git-ignored) .jax_cache: a RESUME=1 call on the still-warm
+# machine (within its 30 s idle window) then starts training 11 s after launch instead of ~190 s
+# (2026-12-21, H100: set-up + compiles 190 s cold, 11 s warm with the cache and runs/gpu kept there).
+export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-$PWD/.jax_cache}
+export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=${JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS:-2}
 set -x
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
 R=$OUT/r; mkdir -p $R
