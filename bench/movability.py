@@ -16,7 +16,12 @@ predicts each action's motion with every bundle given, and prints per bundle:
   the displacement t_L of p and the rotation vector of R_L, over the actions on parts, over the
   actions the anticipation could choose (Omega above the floor, static ones included) and over the
   moving actions. k near 1 says the predicted magnitudes are not biased as a whole (what is off is
-  which actions move and in which direction); k >> 1 would call for scaling the predictions.
+  which actions move and in which direction); k >> 1 would call for scaling the predictions;
+- on the moving actions, the median angle between the predicted and the true displacement t_L of p,
+  and the median one-step error |t_L - t_L_true| / |t_L_true|: where a normal part moves, its
+  anticipation departs from the observation by that fraction of the step, while a jammed part departs
+  by the whole anticipated step, so the trajectory score can only rank a jammed part above a normal
+  one where this ratio is well below 1 (docs/evaluation.md, the fourth session of 2026-12-21).
 
 Run on CPU: ``python bench/movability.py assets/checkpoints/motion_prior runs/gpu/motion_prior``
 (each bundle uses the engine cloud size it was trained with). ``--json FILE`` also writes the numbers there.
@@ -112,6 +117,13 @@ def measure(bundle, batch, min_movability: float) -> dict:
         "rotation_gain_chosen": least_squares_gain(w_pred[chosen], w_true[chosen]),
         "translation_gain_moving": least_squares_gain(t_pred[success], t_true[success]),
         "rotation_gain_moving": least_squares_gain(w_pred[success], w_true[success]),
+        "direction_error_moving_deg": float(np.median(angle_deg(t_pred[success], t_true[success]))),
+        "step_error_ratio_moving": float(
+            np.median(
+                np.linalg.norm(t_pred[success] - t_true[success], axis=-1)
+                / np.maximum(np.linalg.norm(t_true[success], axis=-1), 1e-9)
+            )
+        ),
         "mask_precision": float(np.mean(hit / np.maximum(pm.sum(-1), 1))),
         "mask_recall": float(np.mean(hit / np.maximum(tm.sum(-1), 1))),
         "mask_fraction_pred": float(pm.mean()),
@@ -126,6 +138,15 @@ def least_squares_gain(pred, true) -> float:
     import numpy as np
 
     return float(np.sum(pred * true) / max(float(np.sum(pred * pred)), 1e-12))
+
+
+def angle_deg(a, b):
+    """(M, 3), (M, 3) -> (M,) angle between the vectors in degrees (0 where either is zero)."""
+    import numpy as np
+
+    na, nb = np.linalg.norm(a, axis=-1), np.linalg.norm(b, axis=-1)
+    cos = np.sum(a * b, axis=-1) / np.maximum(na * nb, 1e-12)
+    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
 
 
 def rotation_vector(rotation):
@@ -190,6 +211,8 @@ def main(argv: list[str] | None = None) -> int:
                     f"{r['translation_gain_chosen']:.2f} / {r['rotation_gain_chosen']:.2f}, moving actions "
                     f"{r['translation_gain_moving']:.2f} / {r['rotation_gain_moving']:.2f} (mean |t_L| on "
                     f"parts {r['mean_translation_pred']:.3f} predicted, {r['mean_translation_true']:.3f} true); "
+                    f"moving actions: t_L direction off by {r['direction_error_moving_deg']:.0f} deg (median), "
+                    f"one-step error {r['step_error_ratio_moving']:.2f} of the step; "
                     f"masks on parts: precision {r['mask_precision']:.2f}, recall {r['mask_recall']:.2f}, "
                     f"{r['mask_fraction_pred']:.2f} of the cloud predicted, {r['mask_fraction_true']:.2f} true"
                 )
