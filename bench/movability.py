@@ -141,7 +141,7 @@ def least_squares_gain(pred, true) -> float:
 
 
 def angle_deg(a, b):
-    """(M, 3), (M, 3) -> (M,) angle between the vectors in degrees (0 where either is zero)."""
+    """(M, 3), (M, 3) -> (M,) angle between the vectors in degrees (90 where either is zero)."""
     import numpy as np
 
     na, nb = np.linalg.norm(a, axis=-1), np.linalg.norm(b, axis=-1)
