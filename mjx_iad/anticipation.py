@@ -107,13 +107,15 @@ class AnticipationConfig:
         require_choice(
             self.movability_frame, ("local", "camera"), "AnticipationConfig.movability_frame", "frame"
         )
-        if not self.temperature > 0 or not self.min_movability >= 0:
+        if not (self.temperature > 0 and self.min_movability >= 0 and 0.0 <= self.min_confidence < 1.0):
             raise InputError(
                 None,
                 "AnticipationConfig",
-                f"temperature must be positive and min_movability not negative (got {self.temperature}, "
-                f"{self.min_movability})",
-                "use lambda_T > 0 (the paper's 0.3) and an Omega floor >= 0",
+                f"temperature must be positive, min_movability not negative and min_confidence in [0, 1) "
+                f"(c_a is a sigmoid output; got {self.temperature}, {self.min_movability}, "
+                f"{self.min_confidence})",
+                "use lambda_T > 0 (the paper's 0.3), an Omega floor >= 0 and a confidence cut in [0, 1) "
+                "(the paper's 0.1, or 0 to keep every candidate)",
             )
         if min(self.first_points, self.later_points, self.directions, self.max_steps, self.max_parts) < 1:
             raise InputError(
@@ -121,13 +123,6 @@ class AnticipationConfig:
                 "AnticipationConfig",
                 "point, direction, step and part counts must be >= 1",
                 "use positive counts",
-            )
-        if not 0.0 <= self.min_confidence < 1.0:
-            raise InputError(
-                None,
-                "AnticipationConfig",
-                f"min_confidence must lie in [0, 1) (got {self.min_confidence}): c_a is a sigmoid output",
-                "use the paper's 0.1, or 0 to keep every candidate",
             )
 
 
