@@ -82,6 +82,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="network size preset (default: small for --preset cpu, base for gpu)",
     )
     ap.add_argument(
+        "--motion-head",
+        choices=["direct", "joint"],
+        default=None,
+        help="motion_prior only: direct regresses the motion (6D rotation + displacement of p, the "
+        "paper's form; default); joint predicts the joint of p's part (axis, lever, turn or slide, the "
+        "share of the action realised) and derives the motion the action gives it (docs/model.md)",
+    )
+    ap.add_argument(
         "--objects",
         default=None,
         help="folder of PartNet-Mobility-style object folders to train on (converted once, cached in "
@@ -200,6 +208,15 @@ def main(argv: list[str] | None = None) -> int:
                 return 2
         cfg = training.preset(name, task=args.model)
     import dataclasses
+
+    if args.motion_head is not None:
+        if args.resume or args.model != "motion_prior":
+            print("train: error: --motion-head is for new motion_prior runs", file=sys.stderr)
+            return 2
+        model_cfg = overrides.get("model") or cfg.model
+        overrides["model"] = dataclasses.replace(
+            model_cfg, heads=dataclasses.replace(model_cfg.heads, motion=args.motion_head)
+        )
 
     cfg = dataclasses.replace(cfg, **{k: v for k, v in overrides.items() if v is not None})
     cfg = dataclasses.replace(cfg, time_budget_s=args.time_budget)  # per invocation, never inherited

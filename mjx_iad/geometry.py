@@ -74,15 +74,13 @@ def quat_conj(q: jnp.ndarray) -> jnp.ndarray:
     return q * jnp.array([1.0, -1.0, -1.0, -1.0])
 
 
-def axis_angle_to_mat(axis: jnp.ndarray, angle: jnp.ndarray) -> jnp.ndarray:
-    """Rodrigues: (..., 3) unit axes and (...,) angles in radians -> (..., 3, 3)."""
+def axis_angle_to_mat(axis: jnp.ndarray, angle: jnp.ndarray, xp=jnp) -> jnp.ndarray:
+    """Rodrigues: (..., 3) unit axes and (...,) angles in radians -> (..., 3, 3) (``xp``: jnp or numpy)."""
     x, y, z = axis[..., 0], axis[..., 1], axis[..., 2]
-    zero = jnp.zeros_like(x)
-    k = jnp.stack(
-        [jnp.stack([zero, -z, y], -1), jnp.stack([z, zero, -x], -1), jnp.stack([-y, x, zero], -1)], -2
-    )
-    s, c = jnp.sin(angle)[..., None, None], jnp.cos(angle)[..., None, None]
-    return jnp.eye(3) + s * k + (1 - c) * (k @ k)
+    zero = xp.zeros_like(x)
+    k = xp.stack([xp.stack([zero, -z, y], -1), xp.stack([z, zero, -x], -1), xp.stack([-y, x, zero], -1)], -2)
+    s, c = xp.sin(angle)[..., None, None], xp.cos(angle)[..., None, None]
+    return xp.eye(3) + s * k + (1 - c) * (k @ k)
 
 
 def make_transform(r: jnp.ndarray, t: jnp.ndarray) -> jnp.ndarray:

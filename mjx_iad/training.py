@@ -729,6 +729,15 @@ def train(cfg: TrainConfig, resume: bool = False, log=print, progress: bool = Tr
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
     engine = _engine(cfg)
+    heads_cfg = getattr(cfg.model, "heads", None)
+    if getattr(heads_cfg, "motion", "direct") == "joint" and not np.isclose(
+        heads_cfg.action_distance, engine.cfg.suction.distance
+    ):
+        raise TrainingError(
+            f"the joint motion head moves p by action_distance = {heads_cfg.action_distance} m but the "
+            f"engine's actions are {engine.cfg.suction.distance} m long; set HeadConfig.action_distance "
+            "to SuctionConfig.distance"
+        )
     save_config(cfg, engine, out)
     lib_cfg = LibraryConfig(num_points=cfg.surface_points, seed=cfg.seed)
     cache = Path(cfg.cache).resolve() if cfg.cache else out

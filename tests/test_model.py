@@ -7,6 +7,7 @@ One small-preset model (B = 2 states, K = 4 actions, N = 512 points) is compiled
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from types import SimpleNamespace
 
@@ -14,6 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from scipy.optimize import minimize_scalar
 from scipy.spatial.transform import Rotation
 
 from converters.errors import InputError
@@ -27,6 +29,8 @@ from mjx_iad.model import (
     geodesic_distance,
     global_motion,
     grid,
+    heads,
+    hypothesis_loss,
     local_motion,
     motion_prior_loss,
     rotation_from_6d,
@@ -242,6 +246,104 @@ def test_model_transform_is_eq3_of_its_local_motion(prediction, inputs):
     np.testing.assert_allclose(moved, p + np.asarray(prediction.local_translation), atol=1e-4)
     np.testing.assert_allclose(T[..., :3, :3], r, atol=1e-6)
     np.testing.assert_allclose(T[..., 3, :], np.broadcast_to([0, 0, 0, 1.0], T[..., 3, :].shape))
+
+
+def _closest_turn(axis, pivot, p, target):
+    """Brute force (scipy rotations): the angle about the hinge line (axis, pivot) that brings p closest to target."""
+    angles = np.linspace(-np.pi, np.pi, 200001)
+    rot = Rotation.from_rotvec(angles[:, None] * axis[None, :])
+    positions = pivot + rot.apply(p - pivot)
+    return angles[np.argmin(np.linalg.norm(positions - target, axis=1))]
+
+
+def test_joint_motion_turns_and_slides_p_to_the_closest_point_of_its_path():
+    """The joint head's formula against a brute-force search of the hinge's circle and the slide's line."""
+    rng = np.random.default_rng(11)
+    d = 0.18
+    for _ in range(8):
+        axis = Rotation.random(random_state=rng.integers(1 << 30)).apply([0, 0, 1.0])
+        pivot = rng.normal(size=3) + np.array([0, 0, 5.0])
+        p = pivot + rng.normal(size=3) * 0.3
+        u = rng.normal(size=3)
+        u /= np.linalg.norm(u)
+        s = rng.uniform(0.2, 1.2)
+        # A lever with an arbitrary component along the axis and an axis of either sign and length.
+        lever = p - pivot + 0.7 * axis
+        sign = rng.choice([-1.0, 1.0]) * rng.uniform(0.5, 2.0)
+        rotation, turn, slide = heads.joint_motion(sign * axis, lever, np.float64(s), u, d, xp=np)
+        theta = _closest_turn(axis, pivot, p, p + d * u)
+        expected = Rotation.from_rotvec(s * theta * axis)
+        np.testing.assert_allclose(rotation, expected.as_matrix(), atol=1e-4)
+        np.testing.assert_allclose(turn, pivot + expected.apply(p - pivot) - p, atol=1e-4)
+        # The slide: the closest point of the line p + x a to p + d u, scaled by s.
+        x = minimize_scalar(lambda x, a=axis, du=d * u: np.linalg.norm(x * a - du)).x
+        np.testing.assert_allclose(slide, s * x * axis, atol=1e-6)
+    # No share of the action realised: no motion.
+    rotation, turn, slide = heads.joint_motion(axis, lever, np.float64(0.0), u, d, xp=np)
+    np.testing.assert_allclose(rotation, np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(turn, 0, atol=1e-12)
+    np.testing.assert_allclose(slide, 0, atol=1e-12)
+
+
+@pytest.fixture(scope="module")
+def joint_model_run(inputs, targets):
+    """The small network with the joint motion head: its prediction, loss and gradient (jitted once)."""
+    cfg = MotionPriorConfig(backbone=CONFIG.backbone, heads=dataclasses.replace(CONFIG.heads, motion="joint"))
+    assert MotionPriorConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+    model = MotionPrior(cfg)
+    i = inputs
+    params = jax.jit(model.init)(
+        jax.random.PRNGKey(1), i.xyz, i.features, i.cloud_index, i.position, i.direction
+    )
+
+    @jax.jit
+    def run(params):
+        def loss(p):
+            pred = model.apply(p, i.xyz, i.features, i.cloud_index, i.position, i.direction)
+            total, metrics = motion_prior_loss(pred, targets, jnp.ones((B, K), bool))
+            return total, (metrics, pred)
+
+        return jax.value_and_grad(loss, has_aux=True)(params)
+
+    (loss, (metrics, pred)), grads = run(params)
+    return SimpleNamespace(loss=loss, metrics=metrics, prediction=pred, grads=grads)
+
+
+def test_joint_head_predicts_the_likelier_of_its_turn_and_slide(joint_model_run, inputs, targets):
+    """The motion fields are the hypothesis with the higher logit; T is Eq. 3; the loss mixes both."""
+    pred = joint_model_run.prediction
+    assert pred.hypothesis_rotation.shape == (B, K, 2, 3, 3) and pred.hypothesis_logit.shape == (B, K, 2)
+    turns = np.asarray(pred.hypothesis_logit[..., 0] > pred.hypothesis_logit[..., 1])
+    pick = np.where(turns, 0, 1)[:, :, None]  # (B, K, 1)
+    rot = np.take_along_axis(np.asarray(pred.hypothesis_rotation), pick[..., None, None], axis=2)[:, :, 0]
+    trans = np.take_along_axis(np.asarray(pred.hypothesis_translation), pick[..., None], axis=2)[:, :, 0]
+    np.testing.assert_allclose(pred.rotation, rot, atol=1e-6)
+    np.testing.assert_allclose(pred.local_translation, trans, atol=1e-6)
+    np.testing.assert_allclose(pred.hypothesis_rotation[:, :, 1], np.broadcast_to(np.eye(3), (B, K, 3, 3)))
+    np.testing.assert_allclose(
+        pred.transform, global_motion(pred.rotation, pred.local_translation, inputs.position), atol=1e-5
+    )
+    # The untrained head moves p by about half the action along its joint, never more than 1.5 d.
+    moved = np.linalg.norm(np.asarray(pred.hypothesis_translation), axis=-1)
+    assert np.all(moved <= 1.5 * 0.18 * 2 + 1e-6) and np.any(moved > 0.01)
+    # The motion term is the probability-weighted mean of the two hypotheses' terms (numpy).
+    w = np.asarray(jax.nn.softmax(pred.hypothesis_logit, axis=-1))
+    terms = []
+    for h in range(2):
+        geo = np.asarray(geodesic_distance(pred.hypothesis_rotation[:, :, h], targets.local_rotation))
+        err = np.linalg.norm(
+            np.asarray(pred.hypothesis_translation[:, :, h] - targets.local_translation), axis=-1
+        )
+        terms.append(geo + 5.0 * err)
+    mixed = w[..., 0] * terms[0] + w[..., 1] * terms[1]
+    np.testing.assert_allclose(hypothesis_loss(pred, targets), mixed, rtol=1e-4, atol=1e-5)
+    assert np.isfinite(float(joint_model_run.loss))
+    norms = [float(jnp.linalg.norm(g)) for g in jax.tree_util.tree_leaves(joint_model_run.grads)]
+    assert all(np.isfinite(norms)) and max(norms) > 0
+    with pytest.raises(InputError, match="HeadConfig.motion"):
+        MotionPriorConfig.from_dict({"heads": {"motion": "screw"}})
+    # A bundle written before the field existed is a direct head.
+    assert MotionPriorConfig.from_dict({"heads": {"mask_hidden": [32, 32]}}).heads.motion == "direct"
 
 
 # ---------------------------------------------------------------- serialization and grid

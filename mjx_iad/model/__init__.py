@@ -2,8 +2,8 @@
 
 from mjx_iad.model.backbone import PointTransformer
 from mjx_iad.model.config import BackboneConfig, HeadConfig, MotionPriorConfig
-from mjx_iad.model.heads import global_motion, local_motion, rotation_from_6d
-from mjx_iad.model.losses import LossConfig, geodesic_distance, motion_prior_loss
+from mjx_iad.model.heads import global_motion, joint_motion, local_motion, rotation_from_6d
+from mjx_iad.model.losses import LossConfig, geodesic_distance, hypothesis_loss, motion_prior_loss
 from mjx_iad.model.motion_prior import Motion, MotionPrior, Prediction, count_parameters
 from mjx_iad.model.serialization import serialize
 
@@ -19,6 +19,8 @@ __all__ = [
     "count_parameters",
     "geodesic_distance",
     "global_motion",
+    "hypothesis_loss",
+    "joint_motion",
     "local_motion",
     "motion_prior_loss",
     "rotation_from_6d",

@@ -18,6 +18,7 @@ CPE_KINDS = ("sparse_conv", "depthwise")
 DTYPES = ("float32", "bfloat16")
 ATTENTION_IMPLEMENTATIONS = (None, "xla", "cudnn")
 GRADIENT_KINDS = ("gather", "scatter")
+MOTION_HEADS = ("direct", "joint")
 MAX_SERIALIZATION_DEPTH = 10  # 3 x 10 bits: codes and cell keys fit 30 bits (uint32 / int32)
 
 
@@ -159,8 +160,24 @@ class HeadConfig:
     motion_hidden: tuple[int, ...] = (128, 128)  # concat(F_p, u) -> ... -> 11 values
     mask_hidden: tuple[int, ...] = (64, 64)  # concat(F, F_p) -> ... -> 1 logit; the first layer is split
     confidence_init: float = 2.0  # initial confidence logit (sigmoid 0.88) so early motion losses count
+    # "direct": the head regresses the motion (6D rotation + t_L, the paper's form); "joint": it
+    # predicts the joint of p's part and the motion follows from the action (heads.joint_motion).
+    motion: str = "direct"
+    action_distance: float = (
+        0.18  # metres: the action's length d the joint head moves p by (SuctionConfig.distance)
+    )
 
     def __post_init__(self):
+        if self.motion not in MOTION_HEADS:
+            _fail(
+                "HeadConfig.motion", f"unknown head {self.motion!r}", "use one of " + ", ".join(MOTION_HEADS)
+            )
+        if not self.action_distance > 0:
+            _fail(
+                "HeadConfig.action_distance",
+                f"{self.action_distance} is not positive",
+                "give the action's length in metres",
+            )
         if not self.mask_hidden or any(h < 1 for h in self.mask_hidden + self.motion_hidden):
             _fail(
                 "HeadConfig.mask_hidden",

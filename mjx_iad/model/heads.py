@@ -4,6 +4,13 @@
   two columns of R, made orthonormal by Gram-Schmidt), the local translation t_L (the displacement of
   p), a confidence logit and an end-state logit. The local form is turned into the camera-frame
   motion by the paper's Eq. 3: ``R = R_L``, ``t = (I - R_L) p + t_L``.
+- Joint motion head (``HeadConfig.motion = "joint"``): the same MLP predicts the joint of the part at
+  p instead of the motion: an axis a, the lever r (from the hinge line to p, camera frame, metres),
+  the odds that the joint turns rather than slides, and the fraction s of the action realised. The
+  motion follows from the action by :func:`joint_motion` (the closest point the joint lets p reach
+  to where the cup pulls it, scaled by s), so every prediction is a motion a one-DoF part can make
+  and moves with u as such a part would; what the network must learn is the joint, which is
+  geometry shared across categories (hinges at panel edges, slides along their face normals).
 - Segmentation head: ``concat(F_i, F_p) -> MLP -> logit_i``: the points moving with p. Its first Dense
   layer is split, ``concat(F_i, F_p) W = F_i W_a + F_p W_b``, so ``F W_a`` runs once per state and
   ``F_p W_b`` once per action; only the layers after the first run per (action, point).
@@ -17,9 +24,12 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from mjx_iad import geometry
 from mjx_iad.model.backbone import compute_dtype
 
 MOTION_OUTPUTS = 11  # 6D rotation, 3D local translation, confidence logit, end-state logit
+JOINT_OUTPUTS = 10  # axis (3), lever (3), revolute logit, fraction logit, confidence logit, end-state logit
+MIN_LEVER = 0.01  # metres: a hinge closer to p than this is taken to lie at this distance
 
 
 def rotation_from_6d(x: jax.Array, xp=jnp) -> jax.Array:
@@ -69,6 +79,86 @@ class MotionHead(nn.Module):
         bias = jnp.array([1.0, 0, 0, 0, 1.0, 0, 0, 0, 0, self.confidence_init, 0.0])
         out = nn.Dense(
             MOTION_OUTPUTS,
+            dtype=dtype,
+            kernel_init=nn.initializers.normal(1e-2),
+            bias_init=lambda *_: bias,
+            name="out",
+        )(h)
+        return out.astype(jnp.float32)
+
+
+def joint_motion(
+    axis: jax.Array,
+    lever: jax.Array,
+    fraction: jax.Array,
+    direction: jax.Array,
+    distance: float,
+    xp=jnp,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """The motion of p's part under the action (p, u) if it turns about / slides along a joint.
+
+    ``axis`` (..., 3) the joint axis (any length, any sign), ``lever`` (..., 3) the vector from the
+    hinge line to p (its component along the axis is ignored), ``fraction`` (...,) the share s of the
+    motion realised, ``direction`` (..., 3) the unit u, ``distance`` the action's length d (metres);
+    all in one frame (camera), metres and radians. The cup pulls p towards p + d u; a part on a joint
+    goes to the point of its path closest to that target, and s scales the motion there (limits, a
+    cup that lets go, the cup's compliance):
+
+    - slide: ``t_L = s d (u . a) a``, R = I;
+    - turn: with r the lever's part across a (at least ``MIN_LEVER`` long), w = r + d u and
+      theta = atan2(w . (a x r^), w . r^), R = rot(a, s theta) and t_L = R r - r.
+
+    Returns (R of the turn (..., 3, 3), t_L of the turn (..., 3), t_L of the slide (..., 3)). Both
+    are independent of the axis' sign; s = 0 gives the identity.
+    """
+    a = axis / xp.sqrt(xp.sum(axis * axis, axis=-1, keepdims=True) + 1e-12)
+    along = xp.sum(direction * a, axis=-1, keepdims=True)
+    slide = (fraction[..., None] * distance) * along * a
+    r = lever - xp.sum(lever * a, axis=-1, keepdims=True) * a
+    length = xp.sqrt(xp.sum(r * r, axis=-1, keepdims=True) + 1e-12)
+    radial = xp.where(
+        length < MIN_LEVER, _any_perpendicular(a, xp), r / xp.maximum(length, 1e-12)
+    )  # (..., 3) r^
+    r = radial * xp.maximum(length, MIN_LEVER)
+    tangent = xp.cross(a, radial)
+    w = r + distance * direction
+    x = xp.sum(w * radial, axis=-1)
+    y = xp.sum(w * tangent, axis=-1)
+    degenerate = x * x + y * y < 1e-12  # the cup pulls p onto the axis: no preferred turn
+    theta = xp.arctan2(xp.where(degenerate, 0.0, y), xp.where(degenerate, 1.0, x))
+    rotation = geometry.axis_angle_to_mat(a, fraction * theta, xp)
+    turn = xp.einsum("...ij,...j->...i", rotation, r) - r
+    return rotation, turn, slide
+
+
+def _any_perpendicular(a: jax.Array, xp) -> jax.Array:
+    """(..., 3) unit vectors -> (..., 3) unit vectors perpendicular to them."""
+    helper = xp.where(xp.abs(a[..., :1]) < 0.9, xp.asarray([1.0, 0.0, 0.0]), xp.asarray([0.0, 1.0, 0.0]))
+    v = xp.cross(a, helper)
+    return v / xp.sqrt(xp.sum(v * v, axis=-1, keepdims=True) + 1e-12)
+
+
+class JointMotionHead(nn.Module):
+    """``(F_p (B, K, d), u (B, K, 3)) -> (B, K, 10)`` raw joint outputs (:func:`joint_motion` reads them).
+
+    Before training: a turn and a slide equally likely, s = 1/3 of the way to ``max_fraction`` 1.5 (a
+    cup can drag p a little past the closest point of its path), a lever of 0.2 m and a confident,
+    not-at-the-end prediction.
+    """
+
+    hidden: tuple[int, ...] = (128, 128)
+    confidence_init: float = 2.0
+    dtype: str = "float32"
+
+    @nn.compact
+    def __call__(self, feature: jax.Array, direction: jax.Array) -> jax.Array:
+        dtype = compute_dtype(self.dtype)
+        h = jnp.concatenate([feature, direction.astype(feature.dtype)], axis=-1).astype(dtype)
+        for i, width in enumerate(self.hidden):
+            h = nn.gelu(nn.Dense(width, dtype=dtype, name=f"dense{i}")(h))
+        bias = jnp.array([0.0, 1.0, 0.0, 0.2, 0.0, 0.0, 0.0, -0.69, self.confidence_init, 0.0])
+        out = nn.Dense(
+            JOINT_OUTPUTS,
             dtype=dtype,
             kernel_init=nn.initializers.normal(1e-2),
             bias_init=lambda *_: bias,

@@ -5,6 +5,9 @@ Per action a = (p, u) on a state:
     l(a) = BCE(m_p) + c_a (lambda_M (geo(R_L, R_L_bar) + lambda_L2 ||t_L - t_L_bar||) + lambda_e BCE(e_a))
            - lambda_c log c_a
 
+(with the joint head's two hypotheses, turn and slide, the motion term is their probability-weighted
+mean, :func:`hypothesis_loss`)
+
 averaged over the valid actions. Rotations in radians, translations in metres (camera frame).
 
 Default weights (the paper does not give its values), chosen from the scales of the terms:
@@ -63,6 +66,25 @@ def geodesic_distance(ra: jax.Array, rb: jax.Array) -> jax.Array:
     return jnp.arctan2(_safe_norm(skew), cos)
 
 
+def hypothesis_loss(prediction, targets, cfg: LossConfig = LossConfig()) -> jax.Array:
+    """(B, K) geodesic + lambda_L2 ||t_L - t_L_bar|| of each hypothesis of the head, weighted by its
+    softmax probability (a soft multiple-choice loss: the joint head's turn and slide each learn where
+    they fit, and their odds learn which fits). One hypothesis (the direct head): that motion's term."""
+    rotation = getattr(prediction, "hypothesis_rotation", None)
+    translation = getattr(prediction, "hypothesis_translation", None)
+    if rotation is None:
+        rotation, translation = (
+            prediction.rotation[..., None, :, :],
+            prediction.local_translation[..., None, :],
+        )
+        logits = jnp.zeros(rotation.shape[:-2])
+    else:
+        logits = prediction.hypothesis_logit
+    geodesic = geodesic_distance(rotation, targets.local_rotation[..., None, :, :])  # (B, K, H)
+    error = _safe_norm(translation - targets.local_translation[..., None, :])  # (B, K, H)
+    return jnp.sum(jax.nn.softmax(logits, axis=-1) * (geodesic + cfg.lambda_L2 * error), axis=-1)
+
+
 def motion_prior_loss(prediction, targets, valid: jax.Array, cfg: LossConfig = LossConfig()):
     """Eq. 6 averaged over valid actions -> (scalar loss, dict of scalar metrics).
 
@@ -85,7 +107,7 @@ def motion_prior_loss(prediction, targets, valid: jax.Array, cfg: LossConfig = L
     end_bce = optax.sigmoid_binary_cross_entropy(prediction.end_state_logit, end_target)
     confidence = jax.nn.sigmoid(prediction.confidence_logit)
     log_confidence = jax.nn.log_sigmoid(prediction.confidence_logit)
-    motion_loss = cfg.lambda_M * (geodesic + cfg.lambda_L2 * translation) + cfg.lambda_e * end_bce
+    motion_loss = cfg.lambda_M * hypothesis_loss(prediction, targets, cfg) + cfg.lambda_e * end_bce
     per_action = mask_bce + confidence * motion_loss - cfg.lambda_c * log_confidence
     loss = mean(per_action)
 

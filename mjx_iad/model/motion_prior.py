@@ -20,6 +20,7 @@ import math
 
 import flax.linen as nn
 import jax
+import jax.numpy as jnp
 from flax import struct
 
 from mjx_iad.model import heads
@@ -37,6 +38,11 @@ class Motion:
     confidence: jax.Array  # (B, K) c_a in (0, 1)
     confidence_logit: jax.Array  # (B, K)
     end_state_logit: jax.Array  # (B, K) e_a = sigmoid(logit)
+    # The motions the head weighs (H = 1 direct; H = 2 joint: turn, slide) and their logits. The
+    # fields above are those of the most likely one; the loss mixes all (losses.motion_prior_loss).
+    hypothesis_rotation: jax.Array = None  # (B, K, H, 3, 3)
+    hypothesis_translation: jax.Array = None  # (B, K, H, 3)
+    hypothesis_logit: jax.Array = None  # (B, K, H)
 
 
 @struct.dataclass
@@ -52,9 +58,8 @@ class MotionPrior(nn.Module):
     def setup(self):
         cfg = self.config
         self.backbone = PointTransformer(cfg.backbone)
-        self.motion_head = heads.MotionHead(
-            cfg.heads.motion_hidden, cfg.heads.confidence_init, cfg.backbone.dtype
-        )
+        head = heads.JointMotionHead if cfg.heads.motion == "joint" else heads.MotionHead
+        self.motion_head = head(cfg.heads.motion_hidden, cfg.heads.confidence_init, cfg.backbone.dtype)
         self.mask_head = heads.MaskHead(cfg.heads.mask_hidden, cfg.backbone.dtype)
 
     def encode(self, xyz: jax.Array, features: jax.Array, train: bool = False) -> jax.Array:
@@ -65,16 +70,39 @@ class MotionPrior(nn.Module):
         self, features: jax.Array, cloud_index: jax.Array, position: jax.Array, direction: jax.Array
     ) -> Motion:
         """F (B, N, d), cloud_index (B, K) int32 (the cloud point at p), p (B, K, 3), u (B, K, 3) -> Motion."""
-        out = self.motion_head(gather_points(features, cloud_index), direction)  # (B, K, 11)
-        rotation = heads.rotation_from_6d(out[..., 0:6])
-        translation = out[..., 6:9]
+        out = self.motion_head(gather_points(features, cloud_index), direction)  # (B, K, 11 | 10)
+        if self.config.heads.motion == "joint":
+            turn_rotation, turn, slide = heads.joint_motion(
+                out[..., 0:3],
+                out[..., 3:6],
+                1.5 * jax.nn.sigmoid(out[..., 7]),
+                direction,
+                self.config.heads.action_distance,
+            )
+            eye = jnp.broadcast_to(jnp.eye(3), turn_rotation.shape)
+            hypothesis_rotation = jnp.stack([turn_rotation, eye], axis=-3)  # (B, K, 2, 3, 3)
+            hypothesis_translation = jnp.stack([turn, slide], axis=-2)  # (B, K, 2, 3)
+            hypothesis_logit = jnp.stack([out[..., 6], -out[..., 6]], axis=-1)  # (B, K, 2)
+            turns = (out[..., 6] > 0)[..., None]
+            rotation = jnp.where(turns[..., None], turn_rotation, eye)
+            translation = jnp.where(turns, turn, slide)
+            confidence_logit, end_state_logit = out[..., 8], out[..., 9]
+        else:
+            rotation = heads.rotation_from_6d(out[..., 0:6])
+            translation = out[..., 6:9]
+            hypothesis_rotation, hypothesis_translation = rotation[..., None, :, :], translation[..., None, :]
+            hypothesis_logit = jnp.zeros(rotation.shape[:-2] + (1,))
+            confidence_logit, end_state_logit = out[..., 9], out[..., 10]
         return Motion(
             rotation=rotation,
             local_translation=translation,
             transform=heads.global_motion(rotation, translation, position),
-            confidence=jax.nn.sigmoid(out[..., 9]),
-            confidence_logit=out[..., 9],
-            end_state_logit=out[..., 10],
+            confidence=jax.nn.sigmoid(confidence_logit),
+            confidence_logit=confidence_logit,
+            end_state_logit=end_state_logit,
+            hypothesis_rotation=hypothesis_rotation,
+            hypothesis_translation=hypothesis_translation,
+            hypothesis_logit=hypothesis_logit,
         )
 
     def mask(self, features: jax.Array, cloud_index: jax.Array) -> jax.Array:
