@@ -326,8 +326,15 @@ def test_joint_head_predicts_the_likelier_of_its_turn_and_slide(joint_model_run,
     # The untrained head moves p by about half the action along its joint, never more than 1.5 d.
     moved = np.linalg.norm(np.asarray(pred.hypothesis_translation), axis=-1)
     assert np.all(moved <= 1.5 * 0.18 * 2 + 1e-6) and np.any(moved > 0.01)
-    # The motion term is the probability-weighted mean of the two hypotheses' terms (numpy).
+    # The motion term (numpy, scipy angles): the labelled hypothesis where the true motion turned p's
+    # part by > 0.02 rad (a turn) or moved p > 1 cm turning it < 0.003 rad (a slide), else the
+    # probability-weighted mean; the turn-or-slide BCE only where labelled.
     w = np.asarray(jax.nn.softmax(pred.hypothesis_logit, axis=-1))
+    angle = Rotation.from_matrix(np.asarray(targets.local_rotation, np.float64).reshape(-1, 3, 3)).magnitude()
+    angle = angle.reshape(B, K)
+    moved = np.linalg.norm(np.asarray(targets.local_translation), axis=-1)
+    turns, slides = angle > 0.02, (angle < 0.003) & (moved > 0.01)
+    assert turns.any() and not slides.any()
     terms = []
     for h in range(2):
         geo = np.asarray(geodesic_distance(pred.hypothesis_rotation[:, :, h], targets.local_rotation))
@@ -335,8 +342,19 @@ def test_joint_head_predicts_the_likelier_of_its_turn_and_slide(joint_model_run,
             np.asarray(pred.hypothesis_translation[:, :, h] - targets.local_translation), axis=-1
         )
         terms.append(geo + 5.0 * err)
-    mixed = w[..., 0] * terms[0] + w[..., 1] * terms[1]
-    np.testing.assert_allclose(hypothesis_loss(pred, targets), mixed, rtol=1e-4, atol=1e-5)
+    expected = np.where(
+        turns, terms[0], np.where(slides, terms[1], w[..., 0] * terms[0] + w[..., 1] * terms[1])
+    )
+    term, type_bce = hypothesis_loss(pred, targets)
+    np.testing.assert_allclose(term, expected, rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(type_bce, np.where(turns, -np.log(w[..., 0]), 0.0), rtol=1e-4, atol=1e-6)
+    # A slide of 5 cm without a turn is labelled a slide.
+    slide_targets = SimpleNamespace(
+        local_rotation=jnp.broadcast_to(jnp.eye(3), (B, K, 3, 3)),
+        local_translation=jnp.broadcast_to(jnp.asarray([0.05, 0.0, 0.0]), (B, K, 3)),
+    )
+    term, type_bce = hypothesis_loss(pred, slide_targets)
+    np.testing.assert_allclose(type_bce, -np.log(w[..., 1]), rtol=1e-4, atol=1e-6)
     assert np.isfinite(float(joint_model_run.loss))
     norms = [float(jnp.linalg.norm(g)) for g in jax.tree_util.tree_leaves(joint_model_run.grads)]
     assert all(np.isfinite(norms)) and max(norms) > 0

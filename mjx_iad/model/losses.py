@@ -5,8 +5,9 @@ Per action a = (p, u) on a state:
     l(a) = BCE(m_p) + c_a (lambda_M (geo(R_L, R_L_bar) + lambda_L2 ||t_L - t_L_bar||) + lambda_e BCE(e_a))
            - lambda_c log c_a
 
-(with the joint head's two hypotheses, turn and slide, the motion term is their probability-weighted
-mean, :func:`hypothesis_loss`)
+(with the joint head's two hypotheses, turn and slide, the motion term is that of the hypothesis the
+true motion shows, plus the BCE of the head's turn-or-slide logit, or their probability-weighted mean
+where the motion shows neither: :func:`hypothesis_loss`)
 
 averaged over the valid actions. Rotations in radians, translations in metres (camera frame).
 
@@ -39,6 +40,11 @@ class LossConfig:
     lambda_c: float = 0.5  # confidence regulariser -lambda_c log c
 
 
+TURN_ANGLE = 0.02  # radians (1.1 deg): a motion that turned p's part more is a hinge's
+SLIDE_ANGLE = 0.003  # radians: one that turned it less, and
+SLIDE_DISTANCE = 0.01  # metres: moved p more (the ASR's threshold), a slide's
+
+
 def _safe_norm(v: jax.Array) -> jax.Array:
     """(..., 3) -> (...,) Euclidean norm with a finite gradient at 0 (1e-12 inside the root)."""
     return jnp.sqrt(jnp.sum(v * v, axis=-1) + 1e-12)
@@ -66,10 +72,27 @@ def geodesic_distance(ra: jax.Array, rb: jax.Array) -> jax.Array:
     return jnp.arctan2(_safe_norm(skew), cos)
 
 
-def hypothesis_loss(prediction, targets, cfg: LossConfig = LossConfig()) -> jax.Array:
-    """(B, K) geodesic + lambda_L2 ||t_L - t_L_bar|| of each hypothesis of the head, weighted by its
-    softmax probability (a soft multiple-choice loss: the joint head's turn and slide each learn where
-    they fit, and their odds learn which fits). One hypothesis (the direct head): that motion's term."""
+def joint_type_labels(targets) -> tuple[jax.Array, jax.Array]:
+    """(B, K) bool pairs (turns, slides): the true motion turned p's part by more than
+    ``TURN_ANGLE`` (a hinge), or moved p by more than ``SLIDE_DISTANCE`` without turning it by
+    ``SLIDE_ANGLE`` (a slide). Motions in between (a hinge barely moved, a still part) are neither."""
+    angle = geodesic_distance(targets.local_rotation, jnp.eye(3))
+    moved = _safe_norm(targets.local_translation)
+    return angle > TURN_ANGLE, (angle < SLIDE_ANGLE) & (moved > SLIDE_DISTANCE)
+
+
+def hypothesis_loss(prediction, targets, cfg: LossConfig = LossConfig()) -> tuple[jax.Array, jax.Array]:
+    """Per action (B, K): the motion term geo(R_L, R_L_bar) + lambda_L2 ||t_L - t_L_bar|| of the
+    head's hypotheses, and the BCE of the joint head's turn-or-slide logit.
+
+    One hypothesis (the direct head): that motion's term, no BCE. Two (the joint head: turn, slide):
+    where the true motion shows the joint's kind (:func:`joint_type_labels`), the term of that
+    hypothesis and the BCE of the logit against it; elsewhere (still or barely moving parts, where
+    both fit alike) the mean of the two terms weighted by their probabilities. The labels keep both
+    hypotheses learning: weighted by probability alone, the slide (exact for a still part from the
+    first step) takes every action and the turn never learns (measured: an H200 run of 6,880 steps
+    chose the turn for none of 466 test-category actions).
+    """
     rotation = getattr(prediction, "hypothesis_rotation", None)
     translation = getattr(prediction, "hypothesis_translation", None)
     if rotation is None:
@@ -82,7 +105,16 @@ def hypothesis_loss(prediction, targets, cfg: LossConfig = LossConfig()) -> jax.
         logits = prediction.hypothesis_logit
     geodesic = geodesic_distance(rotation, targets.local_rotation[..., None, :, :])  # (B, K, H)
     error = _safe_norm(translation - targets.local_translation[..., None, :])  # (B, K, H)
-    return jnp.sum(jax.nn.softmax(logits, axis=-1) * (geodesic + cfg.lambda_L2 * error), axis=-1)
+    weights = jax.nn.softmax(logits, axis=-1)  # (B, K, H)
+    type_bce = jnp.zeros(logits.shape[:-1])
+    if logits.shape[-1] == 2:
+        turns, slides = joint_type_labels(targets)
+        labelled = turns | slides
+        one_hot = jnp.stack([turns, slides], axis=-1).astype(jnp.float32)
+        weights = jnp.where(labelled[..., None], one_hot, weights)
+        log_p = jax.nn.log_softmax(logits, axis=-1)
+        type_bce = jnp.where(labelled, -jnp.sum(one_hot * log_p, axis=-1), 0.0)
+    return jnp.sum(weights * (geodesic + cfg.lambda_L2 * error), axis=-1), type_bce
 
 
 def motion_prior_loss(prediction, targets, valid: jax.Array, cfg: LossConfig = LossConfig()):
@@ -107,8 +139,9 @@ def motion_prior_loss(prediction, targets, valid: jax.Array, cfg: LossConfig = L
     end_bce = optax.sigmoid_binary_cross_entropy(prediction.end_state_logit, end_target)
     confidence = jax.nn.sigmoid(prediction.confidence_logit)
     log_confidence = jax.nn.log_sigmoid(prediction.confidence_logit)
-    motion_loss = cfg.lambda_M * hypothesis_loss(prediction, targets, cfg) + cfg.lambda_e * end_bce
-    per_action = mask_bce + confidence * motion_loss - cfg.lambda_c * log_confidence
+    hypothesis_term, type_bce = hypothesis_loss(prediction, targets, cfg)
+    motion_loss = cfg.lambda_M * hypothesis_term + cfg.lambda_e * end_bce
+    per_action = mask_bce + confidence * motion_loss - cfg.lambda_c * log_confidence + type_bce
     loss = mean(per_action)
 
     predicted = prediction.mask_logits > 0
@@ -132,4 +165,9 @@ def motion_prior_loss(prediction, targets, valid: jax.Array, cfg: LossConfig = L
         "end_state_accuracy": mean(end_correct.astype(jnp.float32)),
         "valid_actions": jnp.sum(weight),
     }
+    if (
+        getattr(prediction, "hypothesis_logit", None) is not None
+        and prediction.hypothesis_logit.shape[-1] == 2
+    ):
+        metrics["joint_type_bce"] = mean(type_bce)  # the joint head's turn-or-slide BCE (nats)
     return loss, metrics
