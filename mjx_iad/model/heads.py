@@ -30,6 +30,7 @@ from mjx_iad.model.backbone import compute_dtype
 MOTION_OUTPUTS = 11  # 6D rotation, 3D local translation, confidence logit, end-state logit
 JOINT_OUTPUTS = 10  # axis (3), lever (3), revolute logit, fraction logit, confidence logit, end-state logit
 MIN_LEVER = 0.01  # metres: a hinge closer to p than this is taken to lie at this distance
+MAX_FRACTION = 1.5  # the joint head's s = MAX_FRACTION sigmoid(logit): a cup can drag p a little past its path's closest point
 
 
 def rotation_from_6d(x: jax.Array, xp=jnp) -> jax.Array:
@@ -141,8 +142,7 @@ def _any_perpendicular(a: jax.Array, xp) -> jax.Array:
 class JointMotionHead(nn.Module):
     """``(F_p (B, K, d), u (B, K, 3)) -> (B, K, 10)`` raw joint outputs (:func:`joint_motion` reads them).
 
-    Before training: a turn and a slide equally likely, s = 1/3 of the way to ``max_fraction`` 1.5 (a
-    cup can drag p a little past the closest point of its path), a lever of 0.2 m and a confident,
+    Before training: a turn and a slide equally likely, s = 0.5 (a third of ``MAX_FRACTION``), a lever of 0.2 m and a confident,
     not-at-the-end prediction.
     """
 

@@ -75,7 +75,7 @@ class MotionPrior(nn.Module):
             turn_rotation, turn, slide = heads.joint_motion(
                 out[..., 0:3],
                 out[..., 3:6],
-                1.5 * jax.nn.sigmoid(out[..., 7]),
+                heads.MAX_FRACTION * jax.nn.sigmoid(out[..., 7]),
                 direction,
                 self.config.heads.action_distance,
             )
