@@ -87,7 +87,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="motion_prior only: direct regresses the motion (6D rotation + displacement of p, the "
         "paper's form; default); joint predicts the joint of p's part (axis, lever, turn or slide, the "
-        "share of the action realised) and derives the motion the action gives it (docs/model.md)",
+        "share of the action realised) and derives the motion the action gives it (README, Training the motion prior)",
     )
     ap.add_argument(
         "--objects",

@@ -311,6 +311,25 @@ def test_init_starts_from_a_bundle_with_a_fresh_optimiser_and_refuses_another_ne
         training.initial_parameters(fresh, tx, dataclasses.replace(tc, init=str(other)))
 
 
+def test_motion_head_flag_and_a_joint_head_that_does_not_match_the_engine(tmp_path):
+    """--motion-head reaches the network config; it is refused with --resume or another --model; a
+    joint head whose action length is not the engine's is refused before any object is built."""
+    import train as train_cli
+
+    assert train_cli.main(["--motion-head", "joint", "--resume", "--out", str(tmp_path / "a")]) == 2
+    assert (
+        train_cli.main(["--motion-head", "joint", "--model", "where2act", "--out", str(tmp_path / "b")]) == 2
+    )
+    model = MotionPriorConfig.small()
+    joint = dataclasses.replace(
+        model, heads=dataclasses.replace(model.heads, motion="joint", action_distance=0.1)
+    )
+    cfg = dataclasses.replace(tiny_config(tmp_path), model=joint)
+    with pytest.raises(training.TrainingError, match="action_distance = 0.1 m.*0.18 m"):
+        training.train(cfg, progress=False, log=lambda *a: None)
+    assert not (tmp_path / "run" / "checkpoints").exists()
+
+
 def test_static_fraction_reaches_the_engine():
     assert training._engine(training.TrainConfig(static_fraction=0.3)).cfg.static_fraction == 0.3
     assert training._engine(training.TrainConfig()).cfg.static_fraction == EngineConfig().static_fraction

@@ -39,7 +39,7 @@ class Motion:
     confidence_logit: jax.Array  # (B, K)
     end_state_logit: jax.Array  # (B, K) e_a = sigmoid(logit)
     # The motions the head weighs (H = 1 direct; H = 2 joint: turn, slide) and their logits. The
-    # fields above are those of the most likely one; the loss mixes all (losses.motion_prior_loss).
+    # fields above are those of the most likely one; the loss weighs them (losses.hypothesis_loss).
     hypothesis_rotation: jax.Array = None  # (B, K, H, 3, 3)
     hypothesis_translation: jax.Array = None  # (B, K, H, 3)
     hypothesis_logit: jax.Array = None  # (B, K, H)
