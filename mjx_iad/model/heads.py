@@ -64,11 +64,18 @@ def local_motion(transform: jax.Array, position: jax.Array, xp=jnp) -> tuple[jax
 
 
 class MotionHead(nn.Module):
-    """``(F_p (B, K, d), u (B, K, 3)) -> (B, K, 11)`` raw outputs; the last layer starts near R = I."""
+    """``(F_p (B, K, d), u (B, K, 3)) -> (B, K, 11)`` raw outputs, or with ``joint`` ``(B, K, 10)`` raw
+    joint outputs (:func:`joint_motion` reads them).
+
+    Before training the direct head predicts R = I, no translation; the joint head a turn and a slide
+    equally likely, s = 0.5 (a third of ``MAX_FRACTION``) and a lever of 0.2 m; both a confident,
+    not-at-the-end prediction.
+    """
 
     hidden: tuple[int, ...] = (128, 128)
     confidence_init: float = 2.0
     dtype: str = "float32"
+    joint: bool = False
 
     @nn.compact
     def __call__(self, feature: jax.Array, direction: jax.Array) -> jax.Array:
@@ -76,10 +83,12 @@ class MotionHead(nn.Module):
         h = jnp.concatenate([feature, direction.astype(feature.dtype)], axis=-1).astype(dtype)
         for i, width in enumerate(self.hidden):
             h = nn.gelu(nn.Dense(width, dtype=dtype, name=f"dense{i}")(h))
-        # Identity rotation, no translation and a confident, not-at-the-end prediction before training.
-        bias = jnp.array([1.0, 0, 0, 0, 1.0, 0, 0, 0, 0, self.confidence_init, 0.0])
+        if self.joint:  # axis, lever, turn logit, fraction logit (sigmoid 1/3), confidence, end state
+            bias = jnp.array([0.0, 1.0, 0.0, 0.2, 0.0, 0.0, 0.0, -0.69, self.confidence_init, 0.0])
+        else:  # 6D rotation of I, t_L, confidence, end state
+            bias = jnp.array([1.0, 0, 0, 0, 1.0, 0, 0, 0, 0, self.confidence_init, 0.0])
         out = nn.Dense(
-            MOTION_OUTPUTS,
+            JOINT_OUTPUTS if self.joint else MOTION_OUTPUTS,
             dtype=dtype,
             kernel_init=nn.initializers.normal(1e-2),
             bias_init=lambda *_: bias,
@@ -137,34 +146,6 @@ def _any_perpendicular(a: jax.Array, xp) -> jax.Array:
     helper = xp.where(xp.abs(a[..., :1]) < 0.9, xp.asarray([1.0, 0.0, 0.0]), xp.asarray([0.0, 1.0, 0.0]))
     v = xp.cross(a, helper)
     return v / xp.sqrt(xp.sum(v * v, axis=-1, keepdims=True) + 1e-12)
-
-
-class JointMotionHead(nn.Module):
-    """``(F_p (B, K, d), u (B, K, 3)) -> (B, K, 10)`` raw joint outputs (:func:`joint_motion` reads them).
-
-    Before training: a turn and a slide equally likely, s = 0.5 (a third of ``MAX_FRACTION``), a lever of 0.2 m and a confident,
-    not-at-the-end prediction.
-    """
-
-    hidden: tuple[int, ...] = (128, 128)
-    confidence_init: float = 2.0
-    dtype: str = "float32"
-
-    @nn.compact
-    def __call__(self, feature: jax.Array, direction: jax.Array) -> jax.Array:
-        dtype = compute_dtype(self.dtype)
-        h = jnp.concatenate([feature, direction.astype(feature.dtype)], axis=-1).astype(dtype)
-        for i, width in enumerate(self.hidden):
-            h = nn.gelu(nn.Dense(width, dtype=dtype, name=f"dense{i}")(h))
-        bias = jnp.array([0.0, 1.0, 0.0, 0.2, 0.0, 0.0, 0.0, -0.69, self.confidence_init, 0.0])
-        out = nn.Dense(
-            JOINT_OUTPUTS,
-            dtype=dtype,
-            kernel_init=nn.initializers.normal(1e-2),
-            bias_init=lambda *_: bias,
-            name="out",
-        )(h)
-        return out.astype(jnp.float32)
 
 
 class MaskHead(nn.Module):

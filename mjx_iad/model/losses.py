@@ -81,39 +81,35 @@ def joint_type_labels(targets) -> tuple[jax.Array, jax.Array]:
     return angle > TURN_ANGLE, (angle < SLIDE_ANGLE) & (moved > SLIDE_DISTANCE)
 
 
-def hypothesis_loss(prediction, targets, cfg: LossConfig = LossConfig()) -> tuple[jax.Array, jax.Array]:
+def hypothesis_loss(
+    prediction, targets, cfg: LossConfig = LossConfig()
+) -> tuple[jax.Array, jax.Array | None]:
     """Per action (B, K): the motion term geo(R_L, R_L_bar) + lambda_L2 ||t_L - t_L_bar|| of the
     head's hypotheses, and the BCE of the joint head's turn-or-slide logit.
 
-    One hypothesis (the direct head): that motion's term, no BCE. Two (the joint head: turn, slide):
-    where the true motion shows the joint's kind (:func:`joint_type_labels`), the term of that
+    The direct head (no hypotheses): its motion's term, and None for the BCE. The joint head (turn,
+    slide): where the true motion shows the joint's kind (:func:`joint_type_labels`), the term of that
     hypothesis and the BCE of the logit against it; elsewhere (still or barely moving parts, where
-    both fit alike) the mean of the two terms weighted by their probabilities. The labels keep both
-    hypotheses learning: weighted by probability alone, the slide (exact for a still part from the
-    first step) takes every action and the turn never learns (measured: an H200 run of 6,880 steps
-    chose the turn for none of 466 test-category actions).
+    both fit alike) the mean of the two terms weighted by their probabilities, BCE 0. The labels keep
+    both hypotheses learning: weighted by probability alone, the slide (exact for a still part from
+    the first step) takes every action and the turn never learns (measured: an H200 run of 6,880
+    steps chose the turn for none of 466 test-category actions).
     """
     rotation = getattr(prediction, "hypothesis_rotation", None)
-    translation = getattr(prediction, "hypothesis_translation", None)
     if rotation is None:
-        rotation, translation = (
-            prediction.rotation[..., None, :, :],
-            prediction.local_translation[..., None, :],
-        )
-        logits = jnp.zeros(rotation.shape[:-2])
-    else:
-        logits = prediction.hypothesis_logit
-    geodesic = geodesic_distance(rotation, targets.local_rotation[..., None, :, :])  # (B, K, H)
-    error = _safe_norm(translation - targets.local_translation[..., None, :])  # (B, K, H)
-    weights = jax.nn.softmax(logits, axis=-1)  # (B, K, H)
-    type_bce = jnp.zeros(logits.shape[:-1])
-    if logits.shape[-1] == 2:
-        turns, slides = joint_type_labels(targets)
-        labelled = turns | slides
-        one_hot = jnp.stack([turns, slides], axis=-1).astype(jnp.float32)
-        weights = jnp.where(labelled[..., None], one_hot, weights)
-        log_p = jax.nn.log_softmax(logits, axis=-1)
-        type_bce = jnp.where(labelled, -jnp.sum(one_hot * log_p, axis=-1), 0.0)
+        geodesic = geodesic_distance(prediction.rotation, targets.local_rotation)
+        error = _safe_norm(prediction.local_translation - targets.local_translation)
+        return geodesic + cfg.lambda_L2 * error, None
+    geodesic = geodesic_distance(rotation, targets.local_rotation[..., None, :, :])  # (B, K, 2)
+    error = _safe_norm(
+        prediction.hypothesis_translation - targets.local_translation[..., None, :]
+    )  # (B, K, 2)
+    logits = prediction.hypothesis_logit  # (B, K, 2)
+    turns, slides = joint_type_labels(targets)
+    labelled = turns | slides
+    one_hot = jnp.stack([turns, slides], axis=-1).astype(jnp.float32)
+    weights = jnp.where(labelled[..., None], one_hot, jax.nn.softmax(logits, axis=-1))
+    type_bce = jnp.where(labelled, -jnp.sum(one_hot * jax.nn.log_softmax(logits, axis=-1), axis=-1), 0.0)
     return jnp.sum(weights * (geodesic + cfg.lambda_L2 * error), axis=-1), type_bce
 
 
@@ -141,7 +137,9 @@ def motion_prior_loss(prediction, targets, valid: jax.Array, cfg: LossConfig = L
     log_confidence = jax.nn.log_sigmoid(prediction.confidence_logit)
     hypothesis_term, type_bce = hypothesis_loss(prediction, targets, cfg)
     motion_loss = cfg.lambda_M * hypothesis_term + cfg.lambda_e * end_bce
-    per_action = mask_bce + confidence * motion_loss - cfg.lambda_c * log_confidence + type_bce
+    per_action = mask_bce + confidence * motion_loss - cfg.lambda_c * log_confidence
+    if type_bce is not None:
+        per_action = per_action + type_bce
     loss = mean(per_action)
 
     predicted = prediction.mask_logits > 0
@@ -165,9 +163,6 @@ def motion_prior_loss(prediction, targets, valid: jax.Array, cfg: LossConfig = L
         "end_state_accuracy": mean(end_correct.astype(jnp.float32)),
         "valid_actions": jnp.sum(weight),
     }
-    if (
-        getattr(prediction, "hypothesis_logit", None) is not None
-        and prediction.hypothesis_logit.shape[-1] == 2
-    ):
+    if type_bce is not None:
         metrics["joint_type_bce"] = mean(type_bce)  # the joint head's turn-or-slide BCE (nats)
     return loss, metrics

@@ -38,11 +38,11 @@ class Motion:
     confidence: jax.Array  # (B, K) c_a in (0, 1)
     confidence_logit: jax.Array  # (B, K)
     end_state_logit: jax.Array  # (B, K) e_a = sigmoid(logit)
-    # The motions the head weighs (H = 1 direct; H = 2 joint: turn, slide) and their logits. The
-    # fields above are those of the most likely one; the loss weighs them (losses.hypothesis_loss).
-    hypothesis_rotation: jax.Array = None  # (B, K, H, 3, 3)
-    hypothesis_translation: jax.Array = None  # (B, K, H, 3)
-    hypothesis_logit: jax.Array = None  # (B, K, H)
+    # The joint head's two motions (turn, slide) and their logits; the fields above are those of the
+    # likelier one and the loss weighs both (losses.hypothesis_loss). None for the direct head.
+    hypothesis_rotation: jax.Array = None  # (B, K, 2, 3, 3)
+    hypothesis_translation: jax.Array = None  # (B, K, 2, 3)
+    hypothesis_logit: jax.Array = None  # (B, K, 2)
 
 
 @struct.dataclass
@@ -58,8 +58,12 @@ class MotionPrior(nn.Module):
     def setup(self):
         cfg = self.config
         self.backbone = PointTransformer(cfg.backbone)
-        head = heads.JointMotionHead if cfg.heads.motion == "joint" else heads.MotionHead
-        self.motion_head = head(cfg.heads.motion_hidden, cfg.heads.confidence_init, cfg.backbone.dtype)
+        self.motion_head = heads.MotionHead(
+            cfg.heads.motion_hidden,
+            cfg.heads.confidence_init,
+            cfg.backbone.dtype,
+            cfg.heads.motion == "joint",
+        )
         self.mask_head = heads.MaskHead(cfg.heads.mask_hidden, cfg.backbone.dtype)
 
     def encode(self, xyz: jax.Array, features: jax.Array, train: bool = False) -> jax.Array:
@@ -90,8 +94,7 @@ class MotionPrior(nn.Module):
         else:
             rotation = heads.rotation_from_6d(out[..., 0:6])
             translation = out[..., 6:9]
-            hypothesis_rotation, hypothesis_translation = rotation[..., None, :, :], translation[..., None, :]
-            hypothesis_logit = jnp.zeros(rotation.shape[:-2] + (1,))
+            hypothesis_rotation = hypothesis_translation = hypothesis_logit = None  # the motion itself
             confidence_logit, end_state_logit = out[..., 9], out[..., 10]
         return Motion(
             rotation=rotation,
