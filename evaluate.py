@@ -1,7 +1,8 @@
 """CPU evaluation entry point: interactive anomaly detection on a benchmark, in C MuJoCo.
 
     python evaluate.py --bench DIR --out OUT [--checkpoint CKPT] [--split test_seen|test_unseen|all]
-                       [--method ours|oracle-anticipation|random|A|B|C|D|E|all] [--observed flow|true]
+                       [--method ours|oracle-anticipation|oracle-actions|random|A|B|C|D|E|all]
+                       [--observed flow|true]
                        [--frames-per-action K] [--workers K] [--batch B] [--limit N] [--video] [--seed S]
 
 For every test object of the benchmark (``python -m mjx_iad.benchmark build -o DIR --convert``): plan
@@ -44,7 +45,8 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument(
         "--checkpoint",
         default=None,
-        help="motion-prior bundle for --method ours and E (default assets/checkpoints/motion_prior)",
+        help="motion-prior bundle for --method ours, oracle-actions and E (default "
+        "assets/checkpoints/motion_prior)",
     )
     ap.add_argument(
         "--where2act",
@@ -64,10 +66,12 @@ def _parser() -> argparse.ArgumentParser:
     )
     ap.add_argument(
         "--method",
-        choices=("ours", "oracle-anticipation", "random", "A", "B", "C", "D", "E", "all"),
+        choices=("ours", "oracle-anticipation", "oracle-actions", "random", "A", "B", "C", "D", "E", "all"),
         default="ours",
         help="ours: motion-prior planning and anticipation; oracle-anticipation: a kinematic policy "
-        "anticipated by simulating the normal twin (an upper bound); random: random actions "
+        "anticipated by simulating the normal twin (an upper bound); oracle-actions: the oracle's actions "
+        "anticipated one at a time by the motion prior from the cloud rendered before each (an "
+        "ablation: the prior's anticipation without its planning); random: random actions "
         "anticipated by the normal twin; the paper's baselines: A no interaction + frame classifier, "
         "B random interaction + classifier, C Where2Act actions + classifier, D Where2Act + joint "
         "heuristics (observed motion vs predicted joint), E Where2Act actions + the motion prior's "

@@ -111,6 +111,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="share of actions on static points, labelled with the identity motion (paper: 0.05)",
     )
     ap.add_argument(
+        "--moving-weight",
+        type=float,
+        default=None,
+        help="weight w of the motion loss on actions that moved their contact point (default 1, the "
+        "paper's Eq. 6): with w > 1 the prior anticipates the moving outcome wherever its chance exceeds "
+        "1 / (1 + w) instead of the still median (mjx_iad.model.losses)",
+    )
+    ap.add_argument(
         "--init",
         default=None,
         help="motion-prior bundle (e.g. assets/checkpoints/motion_prior) whose parameters start the run "
@@ -219,6 +227,16 @@ def main(argv: list[str] | None = None) -> int:
         )
 
     cfg = dataclasses.replace(cfg, **{k: v for k, v in overrides.items() if v is not None})
+    if args.moving_weight is not None:
+        if args.resume or args.model != "motion_prior":
+            print("train: error: --moving-weight is for new motion_prior runs", file=sys.stderr)
+            return 2
+        if not args.moving_weight > 0:
+            print(
+                f"train: error: --moving-weight must be positive (got {args.moving_weight})", file=sys.stderr
+            )
+            return 2
+        cfg = dataclasses.replace(cfg, loss=dataclasses.replace(cfg.loss, moving_weight=args.moving_weight))
     cfg = dataclasses.replace(cfg, time_budget_s=args.time_budget)  # per invocation, never inherited
     if args.time_budget is not None and args.time_budget <= 0:
         print(f"train: error: --time-budget must be positive (got {args.time_budget})", file=sys.stderr)

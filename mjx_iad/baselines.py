@@ -35,6 +35,8 @@ BASELINES = {
     "D": ("where2act", "joint"),
     "E": ("where2act", "prior"),
 }
+# Methods of mjx_iad.evaluation that need these networks too (policy, test), outside the paper's A-E.
+ABLATIONS = {"oracle-actions": ("oracle", "prior")}  # the twin's kinematic actions, the prior's anticipation
 CHECKPOINTS = Path(__file__).resolve().parents[1] / "assets" / "checkpoints"
 
 
@@ -70,7 +72,7 @@ class Networks:
 
         from mjx_iad.model import checkpoint
 
-        policy, test = BASELINES[method]
+        policy, test = {**BASELINES, **ABLATIONS}[method]
         paths = {"where2act": CHECKPOINTS / "where2act", "classifier": CHECKPOINTS / "classifier"}
         paths["motion_prior"] = CHECKPOINTS / "motion_prior"
         paths.update({k: Path(v) for k, v in (checkpoints or {}).items() if v})
@@ -150,6 +152,15 @@ class Networks:
             xyz[index],
             jnp.asarray(direction, jnp.float32),
         )
+
+    def anticipate_at(self, scene, position: np.ndarray, direction: np.ndarray, seed: int):
+        """The prior's motion (4, 4) and mask (N,) for an action at ``position`` (camera frame, metres) in
+        the scene's current state: its own N-point cloud rendered now, p the cloud point nearest the
+        position. Returns (transform, mask, index, cloud)."""
+        cloud = scene.cloud(self.points("motion_prior"), seed)
+        index = int(np.argmin(np.linalg.norm(np.asarray(cloud.xyz) - np.asarray(position), axis=1)))
+        transform, mask = self.anticipate(cloud, index, direction)
+        return np.asarray(transform, np.float64), np.asarray(mask), index, cloud
 
 
 # ---------------------------------------------------------------------------------------------
@@ -291,12 +302,10 @@ def run_baseline(
         if test == "joint":
             seg = _segment_joint(cloud, joints, index, bcfg)
         elif test == "prior":
-            prior_cloud = cloud if nets.points("motion_prior") == n_points else None
-            if prior_cloud is None:  # the prior was trained at another N: its own cloud, nearest point
-                prior_cloud = scene.cloud(nets.points("motion_prior"), seed_t)
-                index = int(np.argmin(np.linalg.norm(np.asarray(prior_cloud.xyz) - p_c, axis=1)))
-                cloud = prior_cloud
-            transform, mask = nets.anticipate(prior_cloud, index, u_c)
+            if nets.points("motion_prior") == n_points:
+                transform, mask = nets.anticipate(cloud, index, u_c)
+            else:  # the prior was trained at another N: its own cloud, nearest point
+                transform, mask, index, cloud = nets.anticipate_at(scene, p_c, u_c, seed_t)
             seg = (np.asarray(transform, np.float64), np.asarray(mask))
         action = scene.act(p_c, u_c)
         link = action.link

@@ -18,7 +18,12 @@ Per test object (a manifest row of :mod:`mjx_iad.benchmark`):
      anticipation;
    - ``random``: the paper's baseline-B action sampler, ``max_steps`` actions per ground-truth part,
      each at a random visible point of the part with a direction uniform on the sphere, anticipated
-     with the normal twin as the oracle (so ``random`` vs ``oracle-anticipation`` isolates the policy).
+     with the normal twin as the oracle (so ``random`` vs ``oracle-anticipation`` isolates the policy);
+   - ``oracle-actions`` (an ablation): the oracle's actions, each anticipated by the motion prior from
+     the test object's cloud rendered just before it (one step at a time, at the cloud point nearest
+     the action's), so ``oracle-actions`` vs ``oracle-anticipation`` isolates the prior's
+     anticipation and ``ours`` vs ``oracle-actions`` what its planning (part discovery, masks, the
+     action choice, the open-loop state) costs.
 3. **Execute** the same camera-frame actions on the test object (each from the state the previous one
    left), render after every action (and ``ExecutionConfig.frames_per_action - 1`` times during it).
 4. **Observe motion** per action: optical flow + Kabsch/RANSAC (:mod:`mjx_iad.observe.flow`, the fit
@@ -60,11 +65,21 @@ import numpy as np
 
 from converters.errors import InputError, require_choice
 from mjx_iad.anticipation import AnticipationConfig
-from mjx_iad.baselines import BASELINES, BaselineConfig
+from mjx_iad.baselines import ABLATIONS, BASELINES, BaselineConfig
 from mjx_iad.execution import ExecutionConfig
 from mjx_iad.observe.flow import FlowConfig
 
-METHODS = ("ours", "oracle-anticipation", "random", "A", "B", "C", "D", "E")  # A-E: mjx_iad.baselines
+METHODS = (
+    "ours",
+    "oracle-anticipation",
+    "oracle-actions",
+    "random",
+    "A",
+    "B",
+    "C",
+    "D",
+    "E",
+)  # A-E: baselines
 OBSERVED = ("flow", "true")
 SPLITS = ("test_seen", "test_unseen", "all")
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[1] / "assets" / "checkpoints" / "motion_prior"
@@ -630,8 +645,10 @@ def _opening_sign(twin, body: int) -> float:
     return 1.0 if hi - q >= q - lo else -1.0
 
 
-def run_twin(prep: Prepared, twin, cfg: LoopConfig) -> tuple[list[dict], list]:
-    """Oracle / random: actions chosen on the normal twin, anticipated by simulating it, executed on the object."""
+def run_twin(prep: Prepared, twin, cfg: LoopConfig, nets=None) -> tuple[list[dict], list]:
+    """Oracle / random: actions chosen on the normal twin, anticipated by simulating it, executed on the
+    object. ``oracle-actions``: the oracle's actions, each anticipated by the motion prior (``nets``, a
+    :class:`mjx_iad.baselines.Networks`) from the object's cloud rendered just before it."""
     scene, cloud = prep.scene, prep.cloud
     rng = np.random.default_rng(prep.seed)
     links = _link_of_body(scene, np.asarray(cloud.body))
@@ -665,7 +682,11 @@ def run_twin(prep: Prepared, twin, cfg: LoopConfig) -> tuple[list[dict], list]:
                 break
             p_c, u_c = act
             twin_action = twin.act(p_c, u_c, keep_frames=False)
-            anticipated.append(twin_action.true_motion[link] if twin_action.link else np.eye(4))
+            if cfg.method == "oracle-actions":
+                step_seed = prep.seed + 7919 * (len(actions) + 1)
+                anticipated.append(nets.anticipate_at(scene, p_c, u_c, step_seed)[0])
+            else:
+                anticipated.append(twin_action.true_motion[link] if twin_action.link else np.eye(4))
             action = scene.act(p_c, u_c)
             observed.append(observer(action, anticipated[-1]))
             actions.append(_action_record(action, link, phase))
@@ -791,7 +812,7 @@ def evaluate_objects(
 
     rows_by_id = rows_by_id or {r["id"]: r for r in rows}
     cache = cache or (out / "twins" if out else Path(".twins"))
-    if cfg.method in BASELINES:
+    if cfg.method in BASELINES or cfg.method in ABLATIONS:
         camera, num_points = CameraConfig(), cfg.cloud_points
     elif prior is not None:
         camera = prior.engine_config.camera
@@ -834,7 +855,7 @@ def evaluate_objects(
             else:
                 xml = twin_model(bench, prep.row, rows_by_id, cache)
                 twin = Scene(xml, (prep.scene.azimuth, prep.scene.altitude), prep.scene.camera, cfg.execution)
-                parts, actions = run_twin(prep, twin, cfg)
+                parts, actions = run_twin(prep, twin, cfg, prior)
                 extra = {}
             extra["seconds_anticipation"] = plan_share
             extra["seconds_execution"] = time.perf_counter() - t_exec
@@ -967,7 +988,7 @@ def _init_worker(
         out=Path(out),
         prior=Prior.load(checkpoint, cfg.anticipation) if cfg.method == "ours" else None,
     )
-    if cfg.method in BASELINES:
+    if cfg.method in BASELINES or cfg.method in ABLATIONS:
         from mjx_iad.baselines import Networks
 
         _WORKER["prior"] = Networks(cfg.method, json.loads(nets_json))
@@ -1029,9 +1050,11 @@ def run_benchmark(
 
         checkpoint_module.load(ckpt)  # fail early, with the bundle's own message, if it is missing or broken
     nets = {}
-    if cfg.method in BASELINES:
+    if cfg.method in BASELINES or cfg.method in ABLATIONS:
         from mjx_iad.baselines import Networks
 
+        if cfg.method in ABLATIONS and checkpoint:
+            networks = {**(networks or {}), "motion_prior": str(checkpoint)}
         nets = Networks(cfg.method, networks).paths  # fail early on a missing or wrong bundle
     run = {
         "config": cfg.to_dict(),

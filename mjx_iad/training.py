@@ -301,6 +301,7 @@ class Targets:
     local_translation: jax.Array  # (B, K, 3)
     mask: jax.Array  # (B, K, N) bool
     end_state: jax.Array  # (B, K) bool
+    success: jax.Array  # (B, K) bool: p moved (the engine's success); LossConfig.moving_weight reads it
 
 
 def prepare(key: jax.Array, batch, cfg: TrainConfig, train: bool = True):
@@ -321,7 +322,7 @@ def prepare(key: jax.Array, batch, cfg: TrainConfig, train: bool = True):
         xyz = xyz_new
     rot = batch.motion[..., :3, :3]
     t_local = batch.motion[..., :3, 3] - jnp.einsum("bkij,bkj->bki", jnp.eye(3) - rot, position)
-    targets = Targets(batch.motion, rot, t_local, mask, batch.end_state)
+    targets = Targets(batch.motion, rot, t_local, mask, batch.end_state, batch.success)
     return (xyz, features, ci, position, batch.direction), targets
 
 

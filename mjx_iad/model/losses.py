@@ -21,6 +21,17 @@ Default weights (the paper does not give its values), chosen from the scales of 
 - ``lambda_c = 0.5``: minimising c L - lambda_c log c over c gives c* = min(1, lambda_c / L): full
   confidence while the weighted motion loss L is below 0.5 (e.g. 0.2 rad and 6 cm off), and below the
   AD loop's 0.1 cut only once L > 5, i.e. for motions that are plainly unpredictable.
+
+``moving_weight`` w (default 1, Eq. 6 as written) multiplies the motion term of the actions whose
+contact point moved (the engine's ``success``). Why: the motion term is a norm, not a square, so
+where the same (cloud, p, u) sometimes moves the part and more often does not (the cup detaches,
+the part is at a limit), the loss is minimised by the geometric median of the outcomes, which is the
+still one once more than half of them are still. The prior then anticipates little motion for an
+action on a normal part that moves it fully, and the trajectory score ranks that part above a jammed
+one (measured: `evaluate.py --method oracle-actions --observed true`, the shipped prior anticipated
+a median 1.3 cm centroid step where normal parts moved 7.9 cm). With w > 1 the prediction takes the
+moving outcome wherever its probability exceeds 1 / (1 + w), and stays still where the input shows
+the part will not move (static points, a part at its limit).
 """
 
 from __future__ import annotations
@@ -38,6 +49,7 @@ class LossConfig:
     lambda_L2: float = 5.0  # per metre of local-translation error
     lambda_e: float = 1.0  # end-state BCE
     lambda_c: float = 0.5  # confidence regulariser -lambda_c log c
+    moving_weight: float = 1.0  # w: weight of the motion term of actions that moved p (module doc)
 
 
 TURN_ANGLE = 0.02  # radians (1.1 deg): a motion that turned p's part more is a hinge's
@@ -118,8 +130,9 @@ def motion_prior_loss(prediction, targets, valid: jax.Array, cfg: LossConfig = L
 
     ``prediction``: a :class:`mjx_iad.model.motion_prior.Prediction` (B, K actions). ``targets``: any
     object with the engine's ``Interaction`` label fields ``local_rotation`` (B, K, 3, 3),
-    ``local_translation`` (B, K, 3), ``motion`` (B, K, 4, 4), ``mask`` (B, K, N) bool and
-    ``end_state`` (B, K) bool. ``valid`` (B, K) bool: actions that count.
+    ``local_translation`` (B, K, 3), ``motion`` (B, K, 4, 4), ``mask`` (B, K, N) bool,
+    ``end_state`` (B, K) bool and, where ``cfg.moving_weight`` != 1, ``success`` (B, K) bool (p moved).
+    ``valid`` (B, K) bool: actions that count.
     """
     weight = valid.astype(jnp.float32)
     count = jnp.maximum(jnp.sum(weight), 1.0)
@@ -136,6 +149,8 @@ def motion_prior_loss(prediction, targets, valid: jax.Array, cfg: LossConfig = L
     confidence = jax.nn.sigmoid(prediction.confidence_logit)
     log_confidence = jax.nn.log_sigmoid(prediction.confidence_logit)
     hypothesis_term, type_bce = hypothesis_loss(prediction, targets, cfg)
+    if cfg.moving_weight != 1.0:
+        hypothesis_term = jnp.where(targets.success, cfg.moving_weight, 1.0) * hypothesis_term
     motion_loss = cfg.lambda_M * hypothesis_term + cfg.lambda_e * end_bce
     per_action = mask_bce + confidence * motion_loss - cfg.lambda_c * log_confidence
     if type_bce is not None:
