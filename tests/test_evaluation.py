@@ -136,6 +136,59 @@ def test_outputs_and_their_format(oracle_run):
     assert phases[0] == "forward" and "overshoot" in phases and phases[-1] == "reverse"
 
 
+def test_oracle_actions_anticipate_with_the_prior_one_step_at_a_time(cabinet_bench, oracle_run, tmp_path):
+    """--method oracle-actions: the oracle's actions exactly (the twin's kinematic policy), each
+    anticipated by the motion prior from the object's cloud rendered just before it; the first one
+    recomputed here from a fresh scene, the model applied directly."""
+    import jax.numpy as jnp
+
+    from mjx_iad import evaluation
+    from mjx_iad.benchmark import read_manifest
+    from mjx_iad.model import checkpoint
+    from mjx_iad.observe.camera import CameraConfig
+
+    cfg = evaluation.LoopConfig(method="oracle-actions", observed="true", figures=False)
+    evaluation.run_benchmark(
+        cabinet_bench, tmp_path, cfg, split="all", limit=1, progress=False, log=lambda m: None
+    )
+    res = json.loads((tmp_path / "objects" / "pm_cab.json").read_text())
+    ref = json.loads((oracle_run / "objects" / "pm_cab.json").read_text())
+    keys = ("target", "phase", "planned_position_c", "direction_w")
+    assert [[a[k] for k in keys] for a in res["actions"]] == [[a[k] for k in keys] for a in ref["actions"]]
+    assert set(_scores(tmp_path)) == {("pm_cab", "link_0"), ("pm_cab", "link_1")}
+
+    bundle = checkpoint.load(evaluation.DEFAULT_CHECKPOINT)
+    prep = evaluation.prepare(
+        cabinet_bench, read_manifest(cabinet_bench)[0], cfg, cfg.cloud_points, CameraConfig()
+    )
+    try:
+        first = res["actions"][0]
+        p_c = np.asarray(first["planned_position_c"])
+        u_c = prep.scene.r_wc.T @ np.asarray(first["direction_w"])
+        cloud = prep.scene.cloud(bundle.engine_config.cloud.num_points, prep.seed + 7919)
+        index = int(np.argmin(np.linalg.norm(np.asarray(cloud.xyz) - p_c, axis=1)))
+        xyz = jnp.asarray(cloud.xyz)
+        pred = bundle.model.apply(
+            {"params": bundle.params},
+            xyz[None],
+            jnp.asarray(cloud.features)[None],
+            jnp.full((1, 1), index, jnp.int32),
+            xyz[index][None, None],
+            jnp.asarray(u_c, jnp.float32)[None, None],
+        )
+    finally:
+        prep.scene.close()
+    transform = np.asarray(pred.transform[0, 0], np.float64)
+    part = next(p for p in res["predicted_parts"] if p["link"] == first["target"])
+    start = np.asarray(part["trajectory"]["start"])
+    want = transform[:3, :3] @ start + transform[:3, 3]
+    np.testing.assert_allclose(part["trajectory"]["anticipated"][0], want, atol=2e-4)
+    twin_part = next(p for p in ref["predicted_parts"] if p["link"] == first["target"])
+    assert (
+        np.linalg.norm(np.subtract(twin_part["trajectory"]["anticipated"][0], want)) > 1e-3
+    )  # not the twin's
+
+
 @pytest.mark.slow
 def test_ours_loop_with_the_shipped_checkpoint(cabinet_bench, tmp_path):
     from mjx_iad import evaluation

@@ -161,6 +161,7 @@ def targets(inputs):
         motion=jnp.asarray(motion),
         mask=jnp.asarray(rng.uniform(size=(B, K, N)) < 0.3),
         end_state=jnp.asarray(rng.uniform(size=(B, K)) < 0.5),
+        success=jnp.asarray(np.linalg.norm(local_t, axis=-1) > 0.01),  # p moved more than 1 cm
     )
 
 
@@ -619,7 +620,8 @@ def test_motion_and_mask_run_on_any_number_of_actions(params, inputs, encoded, r
 # ---------------------------------------------------------------- loss, gradients
 
 
-def test_loss_matches_a_numpy_scipy_reimplementation_of_eq6(targets, inputs):
+@pytest.mark.parametrize("moving_weight", [1.0, 4.0])
+def test_loss_matches_a_numpy_scipy_reimplementation_of_eq6(targets, inputs, moving_weight):
     rng = np.random.default_rng(12)
     rot6 = rng.normal(size=(B, K, 6))
     rot = np.asarray(rotation_from_6d(jnp.asarray(rot6)), np.float64)
@@ -635,7 +637,7 @@ def test_loss_matches_a_numpy_scipy_reimplementation_of_eq6(targets, inputs):
         mask_logits=jnp.asarray(rng.normal(size=(B, K, N)) * 3, jnp.float32),
     )
     valid = np.array([[True, False, True, True], [True, True, False, True]])
-    cfg = LossConfig(lambda_M=1.3, lambda_L2=4.0, lambda_e=0.7, lambda_c=0.4)
+    cfg = LossConfig(lambda_M=1.3, lambda_L2=4.0, lambda_e=0.7, lambda_c=0.4, moving_weight=moving_weight)
     loss, metrics = motion_prior_loss(pred, targets, jnp.asarray(valid), cfg)
 
     t = jax.tree_util.tree_map(np.asarray, vars(targets))
@@ -651,8 +653,13 @@ def test_loss_matches_a_numpy_scipy_reimplementation_of_eq6(targets, inputs):
     end = bce(np.asarray(pred.end_state_logit), t["end_state"])
     c = 1 / (1 + np.exp(-np.asarray(pred.confidence_logit, np.float64)))
     mask = bce(np.asarray(pred.mask_logits), t["mask"]).mean(-1)
+    # The motion term of an action that moved p weighs moving_weight (the fixture: half of them moved).
+    assert 0 < t["success"][valid].sum() < valid.sum()
+    w = np.where(t["success"], moving_weight, 1.0)
     per_action = (
-        mask + c * (cfg.lambda_M * (geo + cfg.lambda_L2 * l2) + cfg.lambda_e * end) - cfg.lambda_c * np.log(c)
+        mask
+        + c * (cfg.lambda_M * w * (geo + cfg.lambda_L2 * l2) + cfg.lambda_e * end)
+        - cfg.lambda_c * np.log(c)
     )
     np.testing.assert_allclose(float(loss), per_action[valid].mean(), rtol=1e-4)
     np.testing.assert_allclose(float(metrics["geodesic"]), geo[valid].mean(), rtol=1e-4)

@@ -330,6 +330,31 @@ def test_motion_head_flag_and_a_joint_head_that_does_not_match_the_engine(tmp_pa
     assert not (tmp_path / "run" / "checkpoints").exists()
 
 
+def test_moving_weight_flag_reaches_the_loss_and_bad_uses_are_refused(tmp_path, monkeypatch):
+    import train as train_cli
+
+    seen = {}
+
+    def fake_train(cfg, resume=False, progress=True):  # stands in for the run: only the config matters
+        seen["cfg"] = cfg
+        raise training.TrainingError("stopped by the test")
+
+    monkeypatch.setattr(training, "train", fake_train)
+    assert train_cli.main(["--moving-weight", "4", "--preset", "cpu", "--out", str(tmp_path / "a")]) == 1
+    assert (
+        seen["cfg"].loss.moving_weight == 4.0
+        and seen["cfg"].loss.lambda_L2 == training.LossConfig().lambda_L2
+    )
+    assert train_cli.main(["--moving-weight", "4", "--resume", "--out", str(tmp_path / "b")]) == 2
+    assert train_cli.main(["--moving-weight", "4", "--model", "where2act", "--out", str(tmp_path / "c")]) == 2
+    assert train_cli.main(["--moving-weight", "0", "--preset", "cpu", "--out", str(tmp_path / "d")]) == 2
+    # A saved run's loss round-trips through config.json (what --resume reads back).
+    cfg = dataclasses.replace(
+        training.TrainConfig(), loss=dataclasses.replace(training.LossConfig(), moving_weight=3.0)
+    )
+    assert training.TrainConfig.from_dict(cfg.to_dict()).loss.moving_weight == 3.0
+
+
 def test_static_fraction_reaches_the_engine():
     assert training._engine(training.TrainConfig(static_fraction=0.3)).cfg.static_fraction == 0.3
     assert training._engine(training.TrainConfig()).cfg.static_fraction == EngineConfig().static_fraction
