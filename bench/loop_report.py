@@ -1,7 +1,8 @@
 """Where does an evaluation run of ``ours`` lose AUROC? Coverage, action outcomes and travel, per run.
 
-Reads the ``objects/*.json`` that ``evaluate.py --method ours`` writes (any finished subset of a run)
-and prints, per run folder given:
+Reads the ``objects/*.json`` that ``evaluate.py --method ours`` writes (any finished subset of a run;
+also runs of the twin methods, ``oracle-anticipation``, ``oracle-actions`` and ``random``, whose
+predicted parts are the ground-truth parts) and prints, per run folder given:
 
 - **AUROC** per split (the mean over categories and pooled over parts, as ``summary.json``), and the
   pooled AUROC over the *examined* ground-truth parts only: what the anticipation's ranking is worth
@@ -15,7 +16,9 @@ and prints, per run folder given:
   number of actions per predicted part;
 - **steps** of the predicted parts mapped to *normal* parts, action by action (the centroid's step
   under the anticipated and the observed motion): where the part moved (observed step > 2 cm), the
-  angle between the two steps and their lengths; where it did not (observed step < 1 cm), the share
+  angle between the two steps, their lengths and the one-step error |anticipated - observed| /
+  |observed| (median; near 1 the trajectory score cannot tell a normal part that moves from a jammed
+  one that stays put, near 0 it can); where it did not (observed step < 1 cm), the share
   of steps anticipated to move more than 2 cm (motion anticipated past a stop), and what those
   actions held (a static body, nothing near the point, another part, the part with the cup detaching,
   the part at an end state, the part);
@@ -38,10 +41,18 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+TWIN_METHODS = ("oracle-anticipation", "oracle-actions", "random")  # their parts: the ground-truth parts
+
 
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("runs", nargs="+", help="evaluate.py output folders (with objects/*.json of method ours)")
+    ap.add_argument(
+        "runs",
+        nargs="+",
+        help="evaluate.py output folders (objects/*.json of method ours or a twin method: "
+        + ", ".join(TWIN_METHODS)
+        + ")",
+    )
     ap.add_argument("--json", default=None, help="also write the numbers to this JSON file")
     return ap
 
@@ -134,7 +145,7 @@ def step_agreement(results: list[dict], moved: float = 0.02, still: float = 0.01
     longer than ``moved``, and what the actions of those held (``why``: shares of static / void /
     other part / detached / end state / part).
     """
-    angles, anticipated, observed, past_stop, why = [], [], [], [], Counter()
+    angles, anticipated, observed, errors, past_stop, why = [], [], [], [], [], Counter()
     for res in results:
         labels = {gt["part"]: int(gt["label"]) for gt in res["parts"]}
         for part, acts in zip(res["predicted_parts"], actions_by_part(res), strict=True):
@@ -149,6 +160,7 @@ def step_agreement(results: list[dict], moved: float = 0.02, still: float = 0.01
                 if no > moved:
                     anticipated.append(na)
                     observed.append(no)
+                    errors.append(np.linalg.norm(a - o) / no)
                     if na > 0.005:
                         angles.append(np.degrees(np.arccos(np.clip(a @ o / (na * no), -1.0, 1.0))))
                 elif no < still:
@@ -162,6 +174,7 @@ def step_agreement(results: list[dict], moved: float = 0.02, still: float = 0.01
         "within_45": float(np.mean(np.asarray(angles) < 45.0)) if angles else nan,
         "anticipated_median": float(np.median(anticipated)) if anticipated else nan,
         "observed_median": float(np.median(observed)) if observed else nan,
+        "error_ratio_median": float(np.median(errors)) if errors else nan,
         "still_steps": len(past_stop),
         "anticipated_past_stop": float(np.mean(past_stop)) if past_stop else nan,
         "past_stop_held": {k: why[k] / max(sum(why.values()), 1) for k in HELD},
@@ -259,7 +272,8 @@ def _print(run: str, r: dict) -> None:
     print(
         f"  steps of normal parts: {st['moving_steps']} moved > 2 cm, anticipated direction within "
         f"{st['angle_median']:.0f} deg (median; {100 * st['within_45']:.0f}% within 45 deg), step "
-        f"{st['anticipated_median']:.3f} m anticipated / {st['observed_median']:.3f} m observed; "
+        f"{st['anticipated_median']:.3f} m anticipated / {st['observed_median']:.3f} m observed, one-step "
+        f"error {st['error_ratio_median']:.2f} of the step; "
         f"{st['still_steps']} still (< 1 cm), {100 * st['anticipated_past_stop']:.0f}% of them "
         "anticipated to move > 2 cm; their actions held: "
         + ", ".join(f"{k} {100 * v:.0f}%" for k, v in st["past_stop_held"].items())
@@ -274,8 +288,12 @@ def main(argv: list[str] | None = None) -> int:
         if not results:
             print(f"loop_report: error: {run}: no objects/*.json of a finished object", file=sys.stderr)
             return 2
-        if any(res.get("method") != "ours" for res in results):
-            print(f"loop_report: error: {run}: not a run of --method ours", file=sys.stderr)
+        if any(res.get("method") not in ("ours", *TWIN_METHODS) for res in results):
+            print(
+                f"loop_report: error: {run}: not a run of --method ours or of a twin method "
+                f"({', '.join(TWIN_METHODS)})",
+                file=sys.stderr,
+            )
             return 2
         with warnings.catch_warnings():  # categories with one class only: NaN, left out of the means
             warnings.simplefilter("ignore", UserWarning)

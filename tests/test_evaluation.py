@@ -184,9 +184,22 @@ def test_oracle_actions_anticipate_with_the_prior_one_step_at_a_time(cabinet_ben
     want = transform[:3, :3] @ start + transform[:3, 3]
     np.testing.assert_allclose(part["trajectory"]["anticipated"][0], want, atol=2e-4)
     twin_part = next(p for p in ref["predicted_parts"] if p["link"] == first["target"])
-    assert (
-        np.linalg.norm(np.subtract(twin_part["trajectory"]["anticipated"][0], want)) > 1e-3
-    )  # not the twin's
+    twin_first = np.asarray(twin_part["trajectory"]["anticipated"][0])
+    assert np.linalg.norm(twin_first - want) > 1e-3  # the prior's anticipation, not the twin's
+    # bench/loop_report.py reads twin-method runs too: its one-step error, recomputed here.
+    sys.path.insert(0, str(ROOT / "bench"))
+    import loop_report
+
+    rep = loop_report.report(loop_report.load_results(tmp_path))
+    assert rep["examined"] == sum(int(r["steps"]) > 0 for r in _scores(tmp_path).values())
+    errors = []
+    for part in res["predicted_parts"]:
+        t = part["trajectory"]
+        da = np.diff(np.vstack([t["start"], t["anticipated"]]), axis=0)
+        do = np.diff(np.vstack([t["start"], t["observed"]]), axis=0)
+        moved = np.linalg.norm(do, axis=1) > 0.02
+        errors += list(np.linalg.norm(da - do, axis=1)[moved] / np.linalg.norm(do, axis=1)[moved])
+    assert errors and rep["steps_normal"]["error_ratio_median"] == pytest.approx(np.median(errors))
 
 
 @pytest.mark.slow
