@@ -300,7 +300,10 @@ def test_pairs_of_one_state_share_its_start(two_link_batch, engine, library):
     n = np.einsum("bij,bj->bi", b.camera_rotation[i], b.normal[i, k])
     u = np.einsum("bij,bj->bi", b.camera_rotation[i], b.direction[i, k])
     out = simulate(engine, lib, np.zeros(len(i)), b.part[i, k], q0, p, n, u)  # object 0: the two-link cabinet
-    np.testing.assert_allclose(out.q, b.q_final[i, k], atol=1e-5)
+    # The replay's p, n, u come back from the camera frame in float32 (~1e-6 m at 5 m) and the bounded
+    # suction rollout amplifies that: 2.2e-5 on one of 93 joint values with jax 0.10.2 / numpy 2.4
+    # (2026-12-22). A wrong start would be off by the sampled joint value itself (>= 1e-2).
+    np.testing.assert_allclose(out.q, b.q_final[i, k], atol=1e-4)
     for state in np.unique(i):
         pts = b.position[state][moving[state]]
         dirs = b.direction[state][moving[state]]
