@@ -41,8 +41,6 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-TWIN_METHODS = ("oracle-anticipation", "oracle-actions", "random")  # their parts: the ground-truth parts
-
 
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -50,8 +48,7 @@ def _parser() -> argparse.ArgumentParser:
         "runs",
         nargs="+",
         help="evaluate.py output folders (objects/*.json of method ours or a twin method: "
-        + ", ".join(TWIN_METHODS)
-        + ")",
+        "oracle-anticipation, oracle-actions, random)",
     )
     ap.add_argument("--json", default=None, help="also write the numbers to this JSON file")
     return ap
@@ -282,6 +279,8 @@ def _print(run: str, r: dict) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    from mjx_iad.evaluation import TWIN_METHODS  # their predicted parts are the ground-truth parts
+
     out = {}
     for run in args.runs:
         results = load_results(Path(run))

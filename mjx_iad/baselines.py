@@ -37,6 +37,7 @@ BASELINES = {
 }
 # Methods of mjx_iad.evaluation that need these networks too (policy, test), outside the paper's A-E.
 ABLATIONS = {"oracle-actions": ("oracle", "prior")}  # the twin's kinematic actions, the prior's anticipation
+NETWORK_METHODS = {**BASELINES, **ABLATIONS}  # every method that loads Networks: (policy, test)
 CHECKPOINTS = Path(__file__).resolve().parents[1] / "assets" / "checkpoints"
 
 
@@ -72,7 +73,7 @@ class Networks:
 
         from mjx_iad.model import checkpoint
 
-        policy, test = {**BASELINES, **ABLATIONS}[method]
+        policy, test = NETWORK_METHODS[method]
         paths = {"where2act": CHECKPOINTS / "where2act", "classifier": CHECKPOINTS / "classifier"}
         paths["motion_prior"] = CHECKPOINTS / "motion_prior"
         paths.update({k: Path(v) for k, v in (checkpoints or {}).items() if v})

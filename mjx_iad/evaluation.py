@@ -65,21 +65,12 @@ import numpy as np
 
 from converters.errors import InputError, require_choice
 from mjx_iad.anticipation import AnticipationConfig
-from mjx_iad.baselines import ABLATIONS, BASELINES, BaselineConfig
+from mjx_iad.baselines import BASELINES, NETWORK_METHODS, BaselineConfig
 from mjx_iad.execution import ExecutionConfig
 from mjx_iad.observe.flow import FlowConfig
 
-METHODS = (
-    "ours",
-    "oracle-anticipation",
-    "oracle-actions",
-    "random",
-    "A",
-    "B",
-    "C",
-    "D",
-    "E",
-)  # A-E: baselines
+TWIN_METHODS = ("oracle-anticipation", "oracle-actions", "random")  # actions chosen on the normal twin
+METHODS = ("ours", *TWIN_METHODS, *BASELINES)  # A-E: mjx_iad.baselines
 OBSERVED = ("flow", "true")
 SPLITS = ("test_seen", "test_unseen", "all")
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[1] / "assets" / "checkpoints" / "motion_prior"
@@ -812,7 +803,7 @@ def evaluate_objects(
 
     rows_by_id = rows_by_id or {r["id"]: r for r in rows}
     cache = cache or (out / "twins" if out else Path(".twins"))
-    if cfg.method in BASELINES or cfg.method in ABLATIONS:
+    if cfg.method in NETWORK_METHODS:
         camera, num_points = CameraConfig(), cfg.cloud_points
     elif prior is not None:
         camera = prior.engine_config.camera
@@ -988,7 +979,7 @@ def _init_worker(
         out=Path(out),
         prior=Prior.load(checkpoint, cfg.anticipation) if cfg.method == "ours" else None,
     )
-    if cfg.method in BASELINES or cfg.method in ABLATIONS:
+    if cfg.method in NETWORK_METHODS:
         from mjx_iad.baselines import Networks
 
         _WORKER["prior"] = Networks(cfg.method, json.loads(nets_json))
@@ -1050,10 +1041,10 @@ def run_benchmark(
 
         checkpoint_module.load(ckpt)  # fail early, with the bundle's own message, if it is missing or broken
     nets = {}
-    if cfg.method in BASELINES or cfg.method in ABLATIONS:
+    if cfg.method in NETWORK_METHODS:
         from mjx_iad.baselines import Networks
 
-        if cfg.method in ABLATIONS and checkpoint:
+        if checkpoint:  # the motion prior of E and oracle-actions (evaluate.py --checkpoint)
             networks = {**(networks or {}), "motion_prior": str(checkpoint)}
         nets = Networks(cfg.method, networks).paths  # fail early on a missing or wrong bundle
     run = {
