@@ -23,7 +23,12 @@ predicted parts are the ground-truth parts) and prints, per run folder given:
   actions held (a static body, nothing near the point, another part, the part with the cup detaching,
   the part at an end state, the part);
 - the same AUROC with the predicted parts mapped by the body their actions held (``evaluate.py
-  --part-map held``), recomputed from the recorded actions without rerunning.
+  --part-map held``), recomputed from the recorded actions without rerunning;
+- an **anticipation-free reference** on the same actions and observations: each examined part
+  scored by how little it was observed to move, exp(-travel / 5 cm) with travel the largest
+  observed displacement of its centroid from the start of its examination (0 for an unexamined
+  part, as in the run). Where the run's AUROC is not above this one, the anticipation adds nothing
+  to "the parts that moved least are anomalous".
 
 Run on CPU: ``python bench/loop_report.py runs/eval_a runs/eval_b [--json FILE]``.
 """
@@ -73,8 +78,20 @@ def actions_by_part(res: dict) -> list[list[dict]]:
     return out
 
 
+REFERENCE_TRAVEL = 0.05  # metres: the scale of the anticipation-free reference exp(-travel / scale)
+
+
+def observed_travel(part: dict) -> float:
+    """Largest observed displacement (m) of a predicted part's centroid from its examination's start."""
+    t = part["trajectory"]
+    return float(np.linalg.norm(np.asarray(t["observed"]) - np.asarray(t["start"]), axis=-1).max())
+
+
 def part_rows(results: list[dict], part_map: str = "recorded") -> list[dict]:
-    """One row per ground-truth part: split, category, label, score, examined, touched.
+    """One row per ground-truth part: split, category, label, score, reference, examined, touched.
+
+    ``reference``: the anticipation-free score exp(-travel / REFERENCE_TRAVEL) of the predicted parts
+    mapped to it (their largest observed centroid travel), 0 where none is.
 
     ``part_map``: "recorded" keeps the run's mapping; "held" maps each predicted part to the movable
     link most of its actions held (``evaluation.held_link``), the recorded link where none held one.
@@ -91,17 +108,18 @@ def part_rows(results: list[dict], part_map: str = "recorded") -> list[dict]:
             ]
         touched = {a["link"] for a in res["actions"] if a["link"] is not None}
         for gt in res["parts"]:
-            mine = [
-                p["score"]
-                for p, link in zip(res["predicted_parts"], links, strict=True)
-                if link == gt["part"]
-            ]
+            mine = [p for p, link in zip(res["predicted_parts"], links, strict=True) if link == gt["part"]]
             rows.append(
                 {
                     "split": res["split"],
                     "category": res["category"],
                     "label": int(gt["label"]),
-                    "score": max(mine) if mine else 0.0,
+                    "score": max(p["score"] for p in mine) if mine else 0.0,
+                    "reference": (
+                        float(np.exp(-max(observed_travel(p) for p in mine) / REFERENCE_TRAVEL))
+                        if mine
+                        else 0.0
+                    ),
                     "examined": bool(mine),
                     "touched": gt["part"] in touched,
                 }
@@ -109,15 +127,16 @@ def part_rows(results: list[dict], part_map: str = "recorded") -> list[dict]:
     return rows
 
 
-def auroc_table(rows: list[dict]) -> dict:
-    """Per split: mean-over-categories and pooled AUROC (percent), and pooled over examined parts."""
+def auroc_table(rows: list[dict], key: str = "score") -> dict:
+    """Per split: mean-over-categories and pooled AUROC (percent) of ``rows[key]``, and pooled over
+    examined parts."""
     from mjx_iad import scoring
 
     out = {}
     for split in sorted({r["split"] for r in rows}):
         s = [r for r in rows if r["split"] == split]
         y = np.array([r["label"] for r in s])
-        score = np.array([r["score"] for r in s])
+        score = np.array([r[key] for r in s])
         examined = np.array([r["examined"] for r in s])
         per_category = scoring.grouped_auroc(y, score, [r["category"] for r in s])
         out[split] = {
@@ -224,6 +243,7 @@ def report(results: list[dict]) -> dict:
         "objects": len(results),
         "auroc": auroc_table(rows),
         "auroc_held_map": auroc_table(part_rows(results, "held")),
+        "auroc_reference": auroc_table(rows, "reference"),
         "parts": len(rows),
         "examined": sum(r["examined"] for r in rows),
         "touched_not_examined": sum(r["touched"] and not r["examined"] for r in rows),
@@ -244,7 +264,12 @@ def report(results: list[dict]) -> dict:
 
 def _print(run: str, r: dict) -> None:
     print(f"{run}: {r['objects']} objects, {r['parts']} ground-truth parts")
-    for name, table in (("AUROC", r["auroc"]), ("AUROC, held-body map", r["auroc_held_map"])):
+    tables = (
+        ("AUROC", r["auroc"]),
+        ("AUROC, held-body map", r["auroc_held_map"]),
+        ("AUROC, anticipation-free reference (least observed travel)", r["auroc_reference"]),
+    )
+    for name, table in tables:
         for split, a in table.items():
             print(
                 f"  {name} {split}: mean {a['mean']:.1f}, pooled {a['pooled']:.1f}, examined only "

@@ -289,6 +289,24 @@ def test_ours_wiring_with_a_random_prior(cabinet_bench, tmp_path, state_update, 
         want = summary["auroc"].get(split)
         if want is not None and np.isfinite(a["mean"]):
             assert a["mean"] == pytest.approx(want, abs=0.01)  # the summary rounds to 0.01
+    # The anticipation-free reference ranks examined parts by how little they moved (largest observed
+    # centroid displacement), unexamined ones last: the same ranking as -travel, unexamined at -inf.
+    labels, minus_travel = [], []
+    for res in results:
+        for gt in res["parts"]:
+            mine = [p for p in res["predicted_parts"] if p["link"] == gt["part"]]
+            travel = [
+                np.linalg.norm(
+                    np.subtract(p["trajectory"]["observed"], p["trajectory"]["start"]), axis=1
+                ).max()
+                for p in mine
+            ]
+            labels.append(int(gt["label"]))
+            minus_travel.append(-max(travel) if travel else -1e9)
+    if len(set(labels)) == 2:
+        assert rep["auroc_reference"]["test_seen"]["pooled"] == pytest.approx(
+            100 * roc_auc_score(labels, minus_travel)
+        )
     for res in results:
         held = loop_report.part_rows([res], "held")
         # A predicted part goes to the link its actions held, else to its recorded (mask-vote) link.
