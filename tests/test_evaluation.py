@@ -206,18 +206,24 @@ def test_oracle_actions_anticipate_with_the_prior_one_step_at_a_time(cabinet_ben
 def test_ours_loop_with_the_shipped_checkpoint(cabinet_bench, tmp_path):
     from mjx_iad import evaluation
 
-    if not (evaluation.DEFAULT_CHECKPOINT / "params.msgpack").is_file():
-        pytest.skip(f"no shipped motion prior at {evaluation.DEFAULT_CHECKPOINT} (train.py exports it)")
+    # MJX_IAD_LOOP_BUNDLE=DIR runs this test on a candidate bundle, whatever its card says.
+    candidate = os.environ.get("MJX_IAD_LOOP_BUNDLE")
+    bundle = Path(candidate) if candidate else evaluation.DEFAULT_CHECKPOINT
+    if not (bundle / "params.msgpack").is_file():
+        pytest.skip(f"no motion prior at {bundle} (train.py exports it)")
     # The loop can only flag the drawers if the prior predicts the drawer's motion and mask at all: a
     # smoke-test bundle (a few CPU steps) is skipped with its validation metrics, a trained one must pass.
-    val = json.loads((evaluation.DEFAULT_CHECKPOINT / "card.json").read_text()).get("validation", {})
-    if val.get("mask_iou", 0.0) < MIN_MASK_IOU or val.get("contact_error_m", 1.0) > MAX_CONTACT_ERROR:
+    val = json.loads((bundle / "card.json").read_text()).get("validation", {})
+    weak = val.get("mask_iou", 0.0) < MIN_MASK_IOU or val.get("contact_error_m", 1.0) > MAX_CONTACT_ERROR
+    if weak and not candidate:
         pytest.skip(
             f"the shipped prior is too weak for the loop test: validation {val} (needs mask IoU >= "
-            f"{MIN_MASK_IOU} and contact error <= {MAX_CONTACT_ERROR} m)"
+            f"{MIN_MASK_IOU} and contact error <= {MAX_CONTACT_ERROR} m; MJX_IAD_LOOP_BUNDLE=DIR runs it anyway)"
         )
     cfg = evaluation.LoopConfig(method="ours", observed="flow")
-    evaluation.run_benchmark(cabinet_bench, tmp_path, cfg, split="all", progress=False, log=lambda m: None)
+    evaluation.run_benchmark(
+        cabinet_bench, tmp_path, cfg, bundle, split="all", progress=False, log=lambda m: None
+    )
     _assert_drawers_flagged(tmp_path)
 
 
