@@ -107,6 +107,35 @@ def test_oracle_loop_scores_jammed_and_range_limited_drawers_above_normal(oracle
     _assert_drawers_flagged(oracle_run)
 
 
+def test_anticipation_noise_sweep_against_scipy(oracle_run):
+    """bench/anticipation_noise.py: undegraded, its centroid score is scipy's Hausdorff distance of the
+    recorded centroid trajectories; its error vectors have unit mean squared length."""
+    from scipy.spatial.distance import directed_hausdorff
+
+    sys.path.insert(0, str(ROOT / "bench"))
+    import anticipation_noise
+    import loop_report
+
+    results = loop_report.load_results(oracle_run)
+    (row,) = anticipation_noise.sweep(results, [1.0], [0.0], [0.0])
+    labels, scores = [], []
+    for res in results:
+        mine = {p["link"]: p["trajectory"] for p in res["predicted_parts"]}
+        for gt in res["parts"]:
+            t = mine.get(gt["part"])
+            a = np.vstack([t["start"], t["anticipated"]]) if t else None
+            o = np.vstack([t["start"], t["observed"]]) if t else None
+            labels.append(int(gt["label"]))
+            scores.append(max(directed_hausdorff(a, o)[0], directed_hausdorff(o, a)[0]) if t else 0.0)
+    assert row["auroc_pooled"]["test_seen"] == pytest.approx(100 * roc_auc_score(labels, scores))
+    steps = np.random.default_rng(1).normal(size=(20000, 3))
+    noisy = anticipation_noise.degrade(steps, 1.0, 1.0, 0.0, np.random.default_rng(2))
+    ratio = np.mean(np.sum((noisy - steps) ** 2, -1)) / np.mean(np.sum(steps**2, -1))
+    assert ratio == pytest.approx(1.0, abs=0.05)  # independent of |d|: E|e|^2 = 1
+    shrunk = anticipation_noise.degrade(steps, 0.5, 0.0, 0.0, np.random.default_rng(2))
+    np.testing.assert_allclose(shrunk, 0.5 * steps)
+
+
 def test_outputs_and_their_format(oracle_run):
     from mjx_iad.evaluation import CSV_COLUMNS
 

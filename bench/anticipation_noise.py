@@ -1,0 +1,175 @@
+"""How good must the anticipation be? Degrade a twin run's exact anticipation and measure the AUROC.
+
+Reads the ``objects/*.json`` of an ``evaluate.py --method oracle-anticipation`` run (best with
+``--observed true``, so that only the anticipation varies): per ground-truth part, the centroid
+trajectory its normal twin anticipates and the one observed on the test object (camera frame,
+metres). Each anticipated centroid step d_t (the twin's, exact) is replaced by
+
+    d'_t = gain * d_t + rel * |d_t| * e_t + abs * f_t,
+
+e_t and f_t independent seeded normal 3-vectors of unit mean squared length: ``gain`` shrinks (< 1) or
+stretches the anticipated steps, ``rel`` adds an error proportional to the step, ``abs`` one of fixed
+size on every step, also where the part stays still (a prior that anticipates motion past a stop).
+Each part is then scored by the symmetric Hausdorff distance between its degraded anticipated and its
+observed centroid trajectories (start included; the loop's score uses up to 512 of the part's points,
+the record keeps centroids only, so the undegraded row is printed beside the run's own AUROC).
+
+Per setting it prints what ``bench/loop_report.py`` measures on runs of ``ours``: the median one-step
+error of the normal parts' moving steps (|d' - o| / |o| where the observed step |o| > 2 cm), the share
+of their still steps (|o| < 1 cm) anticipated to move more than 2 cm, and the AUROC per split (mean
+over categories, as ``summary.json``), beside the anticipation-free reference of the same run (each
+part scored by how little it moved, ``loop_report.REFERENCE_TRAVEL``). So a prior's one-step error on
+the loop's steps can be read against the AUROC it would allow with these actions.
+
+Run on CPU (seconds): ``python bench/anticipation_noise.py RUN [--gains 1 0.7 0.4] [--rel 0 0.5 1]
+[--abs 0 0.02 0.05] [--seed 0] [--json FILE]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+MOVED, STILL = 0.02, 0.01  # metres: loop_report's moving and still steps
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("run", help="evaluate.py output folder of --method oracle-anticipation")
+    ap.add_argument("--gains", type=float, nargs="+", default=[1.0, 0.7, 0.4], help="step gains to try")
+    ap.add_argument(
+        "--rel", type=float, nargs="+", default=[0.0, 0.25, 0.5, 0.75, 1.0], help="relative step errors"
+    )
+    ap.add_argument(
+        "--abs", type=float, nargs="+", default=[0.0, 0.02, 0.05], help="absolute step errors (metres)"
+    )
+    ap.add_argument("--seed", type=int, default=0, help="seed of the error vectors")
+    ap.add_argument("--json", default=None, help="also write the table to this JSON file")
+    return ap
+
+
+def centroid_steps(part: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """start (3,), anticipated steps (T, 3) and observed steps (T, 3) of a recorded predicted part."""
+    t = part["trajectory"]
+    start = np.asarray(t["start"], np.float64)
+    ant = np.diff(np.vstack([start, np.asarray(t["anticipated"], np.float64)]), axis=0)
+    obs = np.diff(np.vstack([start, np.asarray(t["observed"], np.float64)]), axis=0)
+    return start, ant, obs
+
+
+def degrade(
+    steps: np.ndarray, gain: float, rel: float, abs_err: float, rng: np.random.Generator
+) -> np.ndarray:
+    """(T, 3) steps -> gain * d + rel * |d| * e + abs_err * f, e and f normal with E|e|^2 = 1."""
+    e = rng.normal(size=steps.shape) / np.sqrt(3.0)
+    f = rng.normal(size=steps.shape) / np.sqrt(3.0)
+    return gain * steps + rel * np.linalg.norm(steps, axis=-1, keepdims=True) * e + abs_err * f
+
+
+def centroid_score(start: np.ndarray, ant: np.ndarray, obs: np.ndarray) -> float:
+    """Hausdorff distance between the two centroid trajectories (start included) built from steps."""
+    from mjx_iad import scoring
+
+    a = start + np.vstack([np.zeros(3), np.cumsum(ant, axis=0)])
+    o = start + np.vstack([np.zeros(3), np.cumsum(obs, axis=0)])
+    return scoring.hausdorff(a, o)
+
+
+def sweep(results: list[dict], gains, rels, abss, seed: int = 0) -> list[dict]:
+    """One row per (gain, rel, abs): one-step error, still steps anticipated to move, AUROC per split."""
+    import loop_report
+
+    base = loop_report.part_rows(results)  # one row per ground-truth part, in results order
+    out = []
+    for gain, rel, abs_err in itertools.product(gains, rels, abss):
+        rng = np.random.default_rng(seed)
+        rows, errors, still, still_moving = [], [], 0, 0
+        i = 0
+        for res in results:
+            labels = {gt["part"]: int(gt["label"]) for gt in res["parts"]}
+            scores: dict[str, float] = {}
+            for part in res["predicted_parts"]:
+                if part["link"] is None:
+                    continue
+                start, ant, obs = centroid_steps(part)
+                ant = degrade(ant, gain, rel, abs_err, rng)
+                scores[part["link"]] = max(scores.get(part["link"], 0.0), centroid_score(start, ant, obs))
+                if labels[part["link"]] == 0:
+                    o = np.linalg.norm(obs, axis=-1)
+                    moving = o > MOVED
+                    errors += list(np.linalg.norm(ant - obs, axis=-1)[moving] / o[moving])
+                    still += int((o < STILL).sum())
+                    still_moving += int(((o < STILL) & (np.linalg.norm(ant, axis=-1) > MOVED)).sum())
+            for gt in res["parts"]:
+                rows.append({**base[i], "score": scores.get(gt["part"], 0.0)})
+                i += 1
+        table = loop_report.auroc_table(rows)
+        out.append(
+            {
+                "gain": gain,
+                "rel": rel,
+                "abs": abs_err,
+                "one_step_error": float(np.median(errors)) if errors else float("nan"),
+                "still_anticipated_moving": still_moving / max(still, 1),
+                "auroc": {split: a["mean"] for split, a in table.items()},
+                "auroc_pooled": {split: a["pooled"] for split, a in table.items()},
+            }
+        )
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    import loop_report
+
+    results = loop_report.load_results(Path(args.run))
+    if not results:
+        print(
+            f"anticipation_noise: error: {args.run}: no objects/*.json of a finished object", file=sys.stderr
+        )
+        return 2
+    if any(res.get("method") != "oracle-anticipation" for res in results):
+        print(
+            f"anticipation_noise: error: {args.run}: not a run of --method oracle-anticipation (its "
+            "anticipation must be the normal twin's exact motion)",
+            file=sys.stderr,
+        )
+        return 2
+    with warnings.catch_warnings():  # categories with one class only: NaN, left out of the means
+        warnings.simplefilter("ignore", UserWarning)
+        recorded = loop_report.auroc_table(loop_report.part_rows(results))
+        reference = loop_report.auroc_table(loop_report.part_rows(results), "reference")
+        rows = sweep(results, args.gains, args.rel, args.abs, args.seed)
+    splits = sorted(recorded)
+    print(f"{args.run}: {len(results)} objects; AUROC mean over categories ({' / '.join(splits)})")
+    print("  run's own score (part points): " + " / ".join(f"{recorded[s]['mean']:.1f}" for s in splits))
+    print("  anticipation-free reference:   " + " / ".join(f"{reference[s]['mean']:.1f}" for s in splits))
+    print("  gain   rel   abs(m)  one-step error  still steps anticipated > 2 cm  AUROC")
+    for r in rows:
+        print(
+            f"  {r['gain']:4.2f}  {r['rel']:4.2f}  {r['abs']:5.3f}   {r['one_step_error']:14.2f}  "
+            f"{100 * r['still_anticipated_moving']:30.0f}%  "
+            + " / ".join(f"{r['auroc'][s]:.1f}" for s in splits)
+        )
+    if args.json:
+        payload = {
+            "run": args.run,
+            "recorded": {s: recorded[s]["mean"] for s in splits},
+            "reference": {s: reference[s]["mean"] for s in splits},
+            "rows": rows,
+        }
+        Path(args.json).write_text(json.dumps(payload, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
