@@ -14,6 +14,10 @@ Each part is then scored by the symmetric Hausdorff distance between its degrade
 observed centroid trajectories (start included; the loop's score uses up to 512 of the part's points,
 the record keeps centroids only, so the undegraded row is printed beside the run's own AUROC).
 
+On a run of another method (``oracle-actions``, ``ours``) the same degradation applies to the
+motion prior's recorded anticipation instead: ``--gains`` alone (``--rel 0 --abs 0``) then rescales it,
+to see whether a calibrated step length would change that run's AUROC.
+
 Per setting it prints what ``bench/loop_report.py`` measures on runs of ``ours``: the median one-step
 error of the normal parts' moving steps (|d' - o| / |o| where the observed step |o| > 2 cm), the share
 of their still steps (|o| < 1 cm) anticipated to move more than 2 cm, and the AUROC per split (mean
@@ -21,8 +25,11 @@ over categories, as ``summary.json``), beside the anticipation-free reference of
 part scored by how little it moved, ``loop_report.REFERENCE_TRAVEL``). So a prior's one-step error on
 the loop's steps can be read against the AUROC it would allow with these actions.
 
-Run on CPU (seconds): ``python bench/anticipation_noise.py RUN [--gains 1 0.7 0.4] [--rel 0 0.5 1]
-[--abs 0 0.02 0.05] [--seed 0] [--json FILE]``.
+Rows that add errors are averaged over ``--repeats`` seeds, and the AUROC's standard deviation over
+them is printed (one seed's noisy rows on the 420-object ``paper`` benchmark move by up to ~4 points).
+
+Run on CPU (seconds a repeat): ``python bench/anticipation_noise.py RUN [--gains 1 0.7 0.4]
+[--rel 0 0.5 1] [--abs 0 0.02 0.05] [--seed 0] [--repeats 5] [--json FILE]``.
 """
 
 from __future__ import annotations
@@ -44,7 +51,11 @@ MOVED, STILL = 0.02, 0.01  # metres: loop_report's moving and still steps
 
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("run", help="evaluate.py output folder of --method oracle-anticipation")
+    ap.add_argument(
+        "run",
+        help="evaluate.py output folder of --method oracle-anticipation (or oracle-actions, random, ours: "
+        "their recorded anticipation is degraded instead)",
+    )
     ap.add_argument("--gains", type=float, nargs="+", default=[1.0, 0.7, 0.4], help="step gains to try")
     ap.add_argument(
         "--rel", type=float, nargs="+", default=[0.0, 0.25, 0.5, 0.75, 1.0], help="relative step errors"
@@ -52,7 +63,8 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument(
         "--abs", type=float, nargs="+", default=[0.0, 0.02, 0.05], help="absolute step errors (metres)"
     )
-    ap.add_argument("--seed", type=int, default=0, help="seed of the error vectors")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the error vectors (the first repeat's)")
+    ap.add_argument("--repeats", type=int, default=5, help="seeds averaged for each row that adds errors")
     ap.add_argument("--json", default=None, help="also write the table to this JSON file")
     return ap
 
@@ -84,47 +96,58 @@ def centroid_score(start: np.ndarray, ant: np.ndarray, obs: np.ndarray) -> float
     return scoring.hausdorff(a, o)
 
 
-def sweep(results: list[dict], gains, rels, abss, seed: int = 0) -> list[dict]:
-    """One row per (gain, rel, abs): one-step error, still steps anticipated to move, AUROC per split."""
+def sweep(results: list[dict], gains, rels, abss, seed: int = 0, repeats: int = 1) -> list[dict]:
+    """One row per (gain, rel, abs): one-step error, still steps anticipated to move and AUROC per split,
+    means over ``repeats`` seeds (one where the row adds no error), and the AUROC's standard deviation."""
+    out = []
+    for gain, rel, abs_err in itertools.product(gains, rels, abss):
+        n = repeats if (rel > 0 or abs_err > 0) else 1
+        runs = [degraded_auroc(results, gain, rel, abs_err, seed + k) for k in range(n)]
+        row = {"gain": gain, "rel": rel, "abs": abs_err, "repeats": n}
+        for key in ("one_step_error", "still_anticipated_moving"):
+            row[key] = float(np.mean([r[key] for r in runs]))
+        for key in ("auroc", "auroc_pooled"):
+            row[key] = {split: float(np.mean([r[key][split] for r in runs])) for split in runs[0][key]}
+        row["auroc_std"] = {
+            split: float(np.std([r["auroc"][split] for r in runs])) for split in runs[0]["auroc"]
+        }
+        out.append(row)
+    return out
+
+
+def degraded_auroc(results: list[dict], gain: float, rel: float, abs_err: float, seed: int) -> dict:
+    """One seed of one setting: one-step error, still steps anticipated to move, AUROC per split."""
     import loop_report
 
     base = loop_report.part_rows(results)  # one row per ground-truth part, in results order
-    out = []
-    for gain, rel, abs_err in itertools.product(gains, rels, abss):
-        rng = np.random.default_rng(seed)
-        rows, errors, still, still_moving = [], [], 0, 0
-        i = 0
-        for res in results:
-            labels = {gt["part"]: int(gt["label"]) for gt in res["parts"]}
-            scores: dict[str, float] = {}
-            for part in res["predicted_parts"]:
-                if part["link"] is None:
-                    continue
-                start, ant, obs = centroid_steps(part)
-                ant = degrade(ant, gain, rel, abs_err, rng)
-                scores[part["link"]] = max(scores.get(part["link"], 0.0), centroid_score(start, ant, obs))
-                if labels[part["link"]] == 0:
-                    o = np.linalg.norm(obs, axis=-1)
-                    moving = o > MOVED
-                    errors += list(np.linalg.norm(ant - obs, axis=-1)[moving] / o[moving])
-                    still += int((o < STILL).sum())
-                    still_moving += int(((o < STILL) & (np.linalg.norm(ant, axis=-1) > MOVED)).sum())
-            for gt in res["parts"]:
-                rows.append({**base[i], "score": scores.get(gt["part"], 0.0)})
-                i += 1
-        table = loop_report.auroc_table(rows)
-        out.append(
-            {
-                "gain": gain,
-                "rel": rel,
-                "abs": abs_err,
-                "one_step_error": float(np.median(errors)) if errors else float("nan"),
-                "still_anticipated_moving": still_moving / max(still, 1),
-                "auroc": {split: a["mean"] for split, a in table.items()},
-                "auroc_pooled": {split: a["pooled"] for split, a in table.items()},
-            }
-        )
-    return out
+    rng = np.random.default_rng(seed)
+    rows, errors, still, still_moving = [], [], 0, 0
+    i = 0
+    for res in results:
+        labels = {gt["part"]: int(gt["label"]) for gt in res["parts"]}
+        scores: dict[str, float] = {}
+        for part in res["predicted_parts"]:
+            if part["link"] is None:
+                continue
+            start, ant, obs = centroid_steps(part)
+            ant = degrade(ant, gain, rel, abs_err, rng)
+            scores[part["link"]] = max(scores.get(part["link"], 0.0), centroid_score(start, ant, obs))
+            if labels[part["link"]] == 0:
+                o = np.linalg.norm(obs, axis=-1)
+                moving = o > MOVED
+                errors += list(np.linalg.norm(ant - obs, axis=-1)[moving] / o[moving])
+                still += int((o < STILL).sum())
+                still_moving += int(((o < STILL) & (np.linalg.norm(ant, axis=-1) > MOVED)).sum())
+        for gt in res["parts"]:
+            rows.append({**base[i], "score": scores.get(gt["part"], 0.0)})
+            i += 1
+    table = loop_report.auroc_table(rows)
+    return {
+        "one_step_error": float(np.median(errors)) if errors else float("nan"),
+        "still_anticipated_moving": still_moving / max(still, 1),
+        "auroc": {split: a["mean"] for split, a in table.items()},
+        "auroc_pooled": {split: a["pooled"] for split, a in table.items()},
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -137,10 +160,12 @@ def main(argv: list[str] | None = None) -> int:
             f"anticipation_noise: error: {args.run}: no objects/*.json of a finished object", file=sys.stderr
         )
         return 2
-    if any(res.get("method") != "oracle-anticipation" for res in results):
+    from mjx_iad.evaluation import TWIN_METHODS
+
+    if any(res.get("method") not in ("ours", *TWIN_METHODS) for res in results):
         print(
-            f"anticipation_noise: error: {args.run}: not a run of --method oracle-anticipation (its "
-            "anticipation must be the normal twin's exact motion)",
+            f"anticipation_noise: error: {args.run}: not a run of --method ours or of a twin method "
+            f"({', '.join(TWIN_METHODS)})",
             file=sys.stderr,
         )
         return 2
@@ -148,17 +173,19 @@ def main(argv: list[str] | None = None) -> int:
         warnings.simplefilter("ignore", UserWarning)
         recorded = loop_report.auroc_table(loop_report.part_rows(results))
         reference = loop_report.auroc_table(loop_report.part_rows(results), "reference")
-        rows = sweep(results, args.gains, args.rel, args.abs, args.seed)
+        rows = sweep(results, args.gains, args.rel, args.abs, args.seed, args.repeats)
     splits = sorted(recorded)
     print(f"{args.run}: {len(results)} objects; AUROC mean over categories ({' / '.join(splits)})")
     print("  run's own score (part points): " + " / ".join(f"{recorded[s]['mean']:.1f}" for s in splits))
     print("  anticipation-free reference:   " + " / ".join(f"{reference[s]['mean']:.1f}" for s in splits))
-    print("  gain   rel   abs(m)  one-step error  still steps anticipated > 2 cm  AUROC")
+    print(
+        f"  gain   rel   abs(m)  one-step error  still steps anticipated > 2 cm  AUROC (sd over {args.repeats} seeds)"
+    )
     for r in rows:
         print(
             f"  {r['gain']:4.2f}  {r['rel']:4.2f}  {r['abs']:5.3f}   {r['one_step_error']:14.2f}  "
             f"{100 * r['still_anticipated_moving']:30.0f}%  "
-            + " / ".join(f"{r['auroc'][s]:.1f}" for s in splits)
+            + " / ".join(f"{r['auroc'][s]:.1f} ({r['auroc_std'][s]:.1f})" for s in splits)
         )
     if args.json:
         payload = {
