@@ -46,7 +46,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-MOVED, STILL = 0.02, 0.01  # metres: loop_report's moving and still steps
+import loop_report  # noqa: E402  (bench/ is not a package)
+from loop_report import MOVED_STEP, STILL_STEP, centroid_steps  # noqa: E402
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -67,15 +68,6 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--repeats", type=int, default=5, help="seeds averaged for each row that adds errors")
     ap.add_argument("--json", default=None, help="also write the table to this JSON file")
     return ap
-
-
-def centroid_steps(part: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """start (3,), anticipated steps (T, 3) and observed steps (T, 3) of a recorded predicted part."""
-    t = part["trajectory"]
-    start = np.asarray(t["start"], np.float64)
-    ant = np.diff(np.vstack([start, np.asarray(t["anticipated"], np.float64)]), axis=0)
-    obs = np.diff(np.vstack([start, np.asarray(t["observed"], np.float64)]), axis=0)
-    return start, ant, obs
 
 
 def degrade(
@@ -99,10 +91,11 @@ def centroid_score(start: np.ndarray, ant: np.ndarray, obs: np.ndarray) -> float
 def sweep(results: list[dict], gains, rels, abss, seed: int = 0, repeats: int = 1) -> list[dict]:
     """One row per (gain, rel, abs): one-step error, still steps anticipated to move and AUROC per split,
     means over ``repeats`` seeds (one where the row adds no error), and the AUROC's standard deviation."""
+    base = loop_report.part_rows(results)  # one row per ground-truth part, in results order
     out = []
     for gain, rel, abs_err in itertools.product(gains, rels, abss):
         n = repeats if (rel > 0 or abs_err > 0) else 1
-        runs = [degraded_auroc(results, gain, rel, abs_err, seed + k) for k in range(n)]
+        runs = [degraded_auroc(results, base, gain, rel, abs_err, seed + k) for k in range(n)]
         row = {"gain": gain, "rel": rel, "abs": abs_err, "repeats": n}
         for key in ("one_step_error", "still_anticipated_moving"):
             row[key] = float(np.mean([r[key] for r in runs]))
@@ -115,11 +108,12 @@ def sweep(results: list[dict], gains, rels, abss, seed: int = 0, repeats: int = 
     return out
 
 
-def degraded_auroc(results: list[dict], gain: float, rel: float, abs_err: float, seed: int) -> dict:
-    """One seed of one setting: one-step error, still steps anticipated to move, AUROC per split."""
-    import loop_report
+def degraded_auroc(
+    results: list[dict], base: list[dict], gain: float, rel: float, abs_err: float, seed: int
+) -> dict:
+    """One seed of one setting: one-step error, still steps anticipated to move, AUROC per split.
 
-    base = loop_report.part_rows(results)  # one row per ground-truth part, in results order
+    ``base``: ``loop_report.part_rows(results)``, whose scores are replaced by the degraded ones."""
     rng = np.random.default_rng(seed)
     rows, errors, still, still_moving = [], [], 0, 0
     i = 0
@@ -134,10 +128,10 @@ def degraded_auroc(results: list[dict], gain: float, rel: float, abs_err: float,
             scores[part["link"]] = max(scores.get(part["link"], 0.0), centroid_score(start, ant, obs))
             if labels[part["link"]] == 0:
                 o = np.linalg.norm(obs, axis=-1)
-                moving = o > MOVED
+                moving = o > MOVED_STEP
                 errors += list(np.linalg.norm(ant - obs, axis=-1)[moving] / o[moving])
-                still += int((o < STILL).sum())
-                still_moving += int(((o < STILL) & (np.linalg.norm(ant, axis=-1) > MOVED)).sum())
+                still += int((o < STILL_STEP).sum())
+                still_moving += int(((o < STILL_STEP) & (np.linalg.norm(ant, axis=-1) > MOVED_STEP)).sum())
         for gt in res["parts"]:
             rows.append({**base[i], "score": scores.get(gt["part"], 0.0)})
             i += 1
@@ -152,28 +146,17 @@ def degraded_auroc(results: list[dict], gain: float, rel: float, abs_err: float,
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    import loop_report
-
-    results = loop_report.load_results(Path(args.run))
-    if not results:
-        print(
-            f"anticipation_noise: error: {args.run}: no objects/*.json of a finished object", file=sys.stderr
-        )
-        return 2
-    from mjx_iad.evaluation import TWIN_METHODS
-
-    if any(res.get("method") not in ("ours", *TWIN_METHODS) for res in results):
-        print(
-            f"anticipation_noise: error: {args.run}: not a run of --method ours or of a twin method "
-            f"({', '.join(TWIN_METHODS)})",
-            file=sys.stderr,
-        )
+    try:
+        results = loop_report.load_run(Path(args.run))
+    except ValueError as e:
+        print(f"anticipation_noise: error: {e}", file=sys.stderr)
         return 2
     with warnings.catch_warnings():  # categories with one class only: NaN, left out of the means
         warnings.simplefilter("ignore", UserWarning)
-        recorded = loop_report.auroc_table(loop_report.part_rows(results))
-        reference = loop_report.auroc_table(loop_report.part_rows(results), "reference")
-        rows = sweep(results, args.gains, args.rel, args.abs, args.seed, args.repeats)
+        rows = loop_report.part_rows(results)
+        recorded = loop_report.auroc_table(rows)
+        reference = loop_report.auroc_table(rows, "reference")
+        table = sweep(results, args.gains, args.rel, args.abs, args.seed, args.repeats)
     splits = sorted(recorded)
     print(f"{args.run}: {len(results)} objects; AUROC mean over categories ({' / '.join(splits)})")
     print("  run's own score (part points): " + " / ".join(f"{recorded[s]['mean']:.1f}" for s in splits))
@@ -181,7 +164,7 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"  gain   rel   abs(m)  one-step error  still steps anticipated > 2 cm  AUROC (sd over {args.repeats} seeds)"
     )
-    for r in rows:
+    for r in table:
         print(
             f"  {r['gain']:4.2f}  {r['rel']:4.2f}  {r['abs']:5.3f}   {r['one_step_error']:14.2f}  "
             f"{100 * r['still_anticipated_moving']:30.0f}%  "
@@ -192,7 +175,7 @@ def main(argv: list[str] | None = None) -> int:
             "run": args.run,
             "recorded": {s: recorded[s]["mean"] for s in splits},
             "reference": {s: reference[s]["mean"] for s in splits},
-            "rows": rows,
+            "rows": table,
         }
         Path(args.json).write_text(json.dumps(payload, indent=1) + "\n")
     return 0

@@ -59,6 +59,9 @@ def _parser() -> argparse.ArgumentParser:
     return ap
 
 
+MOVED_STEP, STILL_STEP = 0.02, 0.01  # metres: a centroid step that moved, one that stayed still
+
+
 def load_results(run: Path) -> list[dict]:
     """The finished objects of a run (error rows left out)."""
     out = []
@@ -67,6 +70,29 @@ def load_results(run: Path) -> list[dict]:
         if "error" not in res:
             out.append(res)
     return out
+
+
+def load_run(run: Path) -> list[dict]:
+    """The finished objects of an evaluate.py run of ``ours`` or of a twin method (ValueError otherwise,
+    naming the folder)."""
+    from mjx_iad.evaluation import TWIN_METHODS  # their predicted parts are the ground-truth parts
+
+    results = load_results(run)
+    if not results:
+        raise ValueError(f"{run}: no objects/*.json of a finished object")
+    if any(res.get("method") not in ("ours", *TWIN_METHODS) for res in results):
+        raise ValueError(f"{run}: not a run of --method ours or of a twin method ({', '.join(TWIN_METHODS)})")
+    return results
+
+
+def centroid_steps(part: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """start (3,), anticipated and observed centroid steps (T, 3) of a recorded predicted part (camera
+    frame, metres: the displacement over each action along its ``trajectory``)."""
+    t = part["trajectory"]
+    start = np.asarray(t["start"], np.float64)
+    anticipated = np.diff(np.vstack([start, np.asarray(t["anticipated"], np.float64)]), axis=0)
+    observed = np.diff(np.vstack([start, np.asarray(t["observed"], np.float64)]), axis=0)
+    return start, anticipated, observed
 
 
 def actions_by_part(res: dict) -> list[list[dict]]:
@@ -151,7 +177,7 @@ def auroc_table(rows: list[dict], key: str = "score") -> dict:
     return out
 
 
-def step_agreement(results: list[dict], moved: float = 0.02, still: float = 0.01) -> dict:
+def step_agreement(results: list[dict], moved: float = MOVED_STEP, still: float = STILL_STEP) -> dict:
     """Anticipated vs observed centroid steps of the predicted parts mapped to normal parts.
 
     A step is the centroid's displacement (camera frame, metres) over one action along the recorded
@@ -167,10 +193,7 @@ def step_agreement(results: list[dict], moved: float = 0.02, still: float = 0.01
         for part, acts in zip(res["predicted_parts"], actions_by_part(res), strict=True):
             if part["link"] is None or labels[part["link"]] != 0:
                 continue
-            t = part["trajectory"]
-            start = np.asarray(t["start"])[None]  # (1, 3)
-            da = np.diff(np.concatenate([start, np.asarray(t["anticipated"])]), axis=0)  # (T, 3)
-            do = np.diff(np.concatenate([start, np.asarray(t["observed"])]), axis=0)  # (T, 3)
+            _, da, do = centroid_steps(part)  # (T, 3) each
             la, lo = np.linalg.norm(da, axis=1), np.linalg.norm(do, axis=1)
             for a, o, na, no, act in zip(da, do, la, lo, acts, strict=True):
                 if no > moved:
@@ -304,20 +327,12 @@ def _print(run: str, r: dict) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    from mjx_iad.evaluation import TWIN_METHODS  # their predicted parts are the ground-truth parts
-
     out = {}
     for run in args.runs:
-        results = load_results(Path(run))
-        if not results:
-            print(f"loop_report: error: {run}: no objects/*.json of a finished object", file=sys.stderr)
-            return 2
-        if any(res.get("method") not in ("ours", *TWIN_METHODS) for res in results):
-            print(
-                f"loop_report: error: {run}: not a run of --method ours or of a twin method "
-                f"({', '.join(TWIN_METHODS)})",
-                file=sys.stderr,
-            )
+        try:
+            results = load_run(Path(run))
+        except ValueError as e:
+            print(f"loop_report: error: {e}", file=sys.stderr)
             return 2
         with warnings.catch_warnings():  # categories with one class only: NaN, left out of the means
             warnings.simplefilter("ignore", UserWarning)

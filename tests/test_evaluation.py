@@ -136,6 +136,22 @@ def test_anticipation_noise_sweep_against_scipy(oracle_run):
     np.testing.assert_allclose(shrunk, 0.5 * steps)
 
 
+@pytest.mark.parametrize("tool", ["loop_report", "anticipation_noise"])
+def test_run_readers_refuse_an_empty_or_foreign_run(tool, tmp_path, capsys):
+    """bench/loop_report.py and bench/anticipation_noise.py exit 2 naming the folder when it holds no
+    finished object, or objects of a method whose predicted parts they cannot read (a baseline's)."""
+    import importlib
+
+    sys.path.insert(0, str(ROOT / "bench"))
+    module = importlib.import_module(tool)
+    (tmp_path / "objects").mkdir()
+    assert module.main([str(tmp_path)]) == 2
+    assert f"{tool}: error: {tmp_path}: no objects/*.json" in capsys.readouterr().err
+    (tmp_path / "objects" / "x.json").write_text(json.dumps({"id": "x", "method": "A"}))
+    assert module.main([str(tmp_path)]) == 2
+    assert f"{tool}: error: {tmp_path}: not a run of --method ours" in capsys.readouterr().err
+
+
 def test_outputs_and_their_format(oracle_run):
     from mjx_iad.evaluation import CSV_COLUMNS
 
