@@ -111,6 +111,15 @@ def build_parser() -> argparse.ArgumentParser:
         help="share of actions on static points, labelled with the identity motion (paper: 0.05)",
     )
     ap.add_argument(
+        "--joint-fraction",
+        type=float,
+        default=None,
+        help="share of the part actions pulled along the part's joint (the velocity of p under it, "
+        "either sign, about 20 deg of noise) instead of a direction uniform on the sphere (default 0, the "
+        "paper's sampler): such pulls are the AD loop's informed actions and are rare under uniform u "
+        "(mjx_iad.sim.interaction.EngineConfig)",
+    )
+    ap.add_argument(
         "--moving-weight",
         type=float,
         default=None,
@@ -199,6 +208,7 @@ def main(argv: list[str] | None = None) -> int:
             "online_after": args.online_after,
             "online_fraction": args.online_fraction,
             "static_fraction": args.static_fraction,
+            "joint_fraction": args.joint_fraction,
             "init": args.init,
             "chunk": args.chunk,
         }
@@ -245,6 +255,9 @@ def main(argv: list[str] | None = None) -> int:
         print(
             f"train: error: --static-fraction must be in [0, 1) (got {cfg.static_fraction})", file=sys.stderr
         )
+        return 2
+    if not 0.0 <= cfg.joint_fraction <= 1.0:
+        print(f"train: error: --joint-fraction must be in [0, 1] (got {cfg.joint_fraction})", file=sys.stderr)
         return 2
     for flag, v in (
         ("--steps", cfg.steps),

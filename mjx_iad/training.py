@@ -98,6 +98,9 @@ class TrainConfig:
     # 5%; the anticipation draws its first candidates among all unexamined points, mostly static ones,
     # so a prior that must reject them may want more (README, Training the motion prior).
     static_fraction: float = 0.05
+    # Share of the part actions pulled along the part's joint (EngineConfig.joint_fraction; 0: the
+    # paper's u uniform on the sphere).
+    joint_fraction: float = 0.0
     init: str | None = None  # a motion-prior bundle whose parameters start the run (fine-tuning)
     online_after: int = 100  # steps of uniform actions before online sampling starts
     online_fraction: float = 0.3  # share of each state's actions chosen by the model's movability
@@ -613,6 +616,7 @@ def _engine(cfg: TrainConfig):
             camera=CameraConfig(height=cfg.zbuffer, width=cfg.zbuffer),
             cloud=PointCloudConfig(num_points=cfg.points),
             static_fraction=cfg.static_fraction,
+            joint_fraction=cfg.joint_fraction,
         )
     )
 

@@ -602,6 +602,69 @@ def test_labels_match_the_two_link_cabinet_analytically(engine, two_link_batch, 
     assert checked >= 10
 
 
+def test_joint_aligned_actions_follow_the_two_link_joints(engine, library):
+    """``joint_fraction`` = 1: every part action pulls along the analytic joint velocity at p (the
+    drawer's -x slide, the door's tangent about its z hinge), either sign, with ``joint_noise`` of
+    spread (none at 0), and such pulls move the part more than the paper's uniform ones from the
+    same states and points (C-free: the engine's own rollouts, one compiled shape)."""
+    lib, meta = library
+    two_link = rows(lib, [0] * len(meta.names))
+    hinge = np.array([-TWO_LINK["depth"] / 2 - TWO_LINK["wall"], -TWO_LINK["width"] / 2, 0.0])
+    links = meta.part_links[0]
+
+    def sample(cfg, num=128):
+        eng = Engine(cfg)
+
+        def one(key):
+            st = eng.sample_state(key, two_link, K)
+            cloud, visible = eng.observe(jax.random.fold_in(key, 1), two_link, st)
+            a = eng.choose_actions(jax.random.fold_in(key, 2), st, visible)
+            return st.part, st.q0, a
+
+        return jax.device_get(jax.jit(jax.vmap(one))(jax.random.split(jax.random.PRNGKey(11), num)))
+
+    def angles(part, a):
+        """Angle (deg) of each part action's u to the nearer of +-v, v the analytic joint velocity."""
+        sel = ~a.static & a.valid  # (num, K)
+        p, u = a.position[sel], a.direction[sel]  # (A, 3) world
+        drawer = np.array([links[i] == "link_0" for i in np.broadcast_to(part[:, None], sel.shape)[sel]])
+        v = np.where(drawer[:, None], [[-1.0, 0.0, 0.0]], np.cross([0.0, 0.0, 1.0], p - hinge))
+        lever = np.linalg.norm(v, axis=1)
+        cos = np.sum(u * v, axis=1) / np.maximum(lever, 1e-12)
+        angle = np.degrees(np.arccos(np.clip(np.abs(cos), 0, 1)))
+        # within 1 mm of the hinge line the joint barely moves p and u stays uniform
+        return angle[lever > 2e-3], np.sign(cos)[lever > 2e-3], sel
+
+    exact = dataclasses.replace(CFG, joint_fraction=1.0, joint_noise=0.0)
+    part, _, a = sample(exact)
+    angle, sign, _ = angles(part, a)
+    assert len(angle) > 300 and angle.max() < 0.1
+    assert stats.binomtest(int((sign > 0).sum()), len(sign)).pvalue > 1e-3  # open and close alike
+    noisy = dataclasses.replace(CFG, joint_fraction=1.0)
+    part, q0, a = sample(noisy)
+    angle, _, sel = angles(part, a)
+    # |g_perp| of a 0.3-std Gaussian is Rayleigh: median 0.35, i.e. about 19 deg off the joint
+    assert 14 < np.median(angle) < 25
+    part_u, _, uniform = sample(CFG)
+    np.testing.assert_array_equal(part_u, part)  # same states, points and normals; only u differs
+    np.testing.assert_allclose(uniform.position, a.position)
+    assert np.median(angles(part_u, uniform)[0]) > 45
+    idx = np.argwhere(sel)[:SIM_ROWS]  # (32, 2) part actions
+    obj = np.zeros(len(idx), int)
+    acted = part[idx[:, 0]]
+
+    def displacement(actions):
+        p, n, u = (getattr(actions, f)[idx[:, 0], idx[:, 1]] for f in ("position", "normal", "direction"))
+        out = simulate(engine, lib, obj, acted, q0[idx[:, 0]], p, n, u)
+        moved, _, _ = engine.outcomes(
+            lib, jnp.asarray(obj), jnp.asarray(acted), jnp.asarray(q0[idx[:, 0]]), out.q, jnp.asarray(p)
+        )
+        return np.asarray(moved)
+
+    along, random = displacement(a), displacement(uniform)
+    assert np.median(along) > 2 * np.median(random) and np.median(along) > 0.03
+
+
 def test_end_state_flags_parts_at_their_limits(engine, library):
     """Drawers pushed shut or pulled out past their travel end at a limit; a short pull from mid-range does not."""
     lib, meta = library

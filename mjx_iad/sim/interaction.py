@@ -10,7 +10,8 @@ observed states with K action-motion pairs each, from a batch that mixes any obj
 2. per state: the partial point cloud of the object in that state (:mod:`mjx_iad.observe.pointcloud`);
 3. per action (K per state, independent): with probability ``static_fraction`` a visible point of the
    static body (labelled with the identity motion), else a visible point p of the part; its surface
-   normal; a direction u uniform on the sphere;
+   normal; a direction u uniform on the sphere (or, with probability ``joint_fraction``, along the
+   velocity of p under the part's primary joint, either sign, perturbed: :meth:`Engine.choose_actions`);
 4. per action: the MJX rollout of the template with the bounded suction weld (:mod:`mjx_iad.sim.suction`);
 5. per action: labels: the part's rigid motion in the camera frame, its local form at p (paper,
    Eq. 3), the mask of cloud points moving with p, end state, success (:mod:`mjx_iad.sim.outcome`).
@@ -33,7 +34,7 @@ from mjx_iad import geometry
 from mjx_iad.observe.camera import CameraConfig, sample_camera, world_to_camera
 from mjx_iad.observe.pointcloud import PointCloud, PointCloudConfig, observe
 from mjx_iad.sim import outcome
-from mjx_iad.sim.kinematics import ChainPose, chain_pose
+from mjx_iad.sim.kinematics import ChainPose, chain_pose, point_jacobian
 from mjx_iad.sim.library import ObjectLibrary
 from mjx_iad.sim.outcome import OutcomeConfig
 from mjx_iad.sim.suction import Rollout, SuctionConfig, rollout
@@ -55,12 +56,25 @@ class EngineConfig:
     # "rest" (the paper's sampler) or "random" (each at rest with rest_probability, else uniform in
     # range, as the AD loop leaves examined parts). The action's physics does not depend on them.
     other_parts: str = "rest"
+    # Share of the part actions whose u follows the joint: the unit velocity of p under the part's
+    # primary joint, sign drawn at random, plus an isotropic Gaussian of std ``joint_noise`` before
+    # renormalising (0.3: a median 20 deg off the joint). 0 is the paper's sampler (u uniform on the
+    # sphere). Why: under uniform u few pulls follow a joint, so the outcomes that the AD loop's
+    # informed actions produce (a part pulled along its joint moves the whole 0.18 m action, up to
+    # its stop) are rare in the data and the prior anticipates a fraction of them
+    # (docs/evaluation.md, "joint-aligned actions").
+    joint_fraction: float = 0.0
+    joint_noise: float = 0.3
 
     def __post_init__(self):
         if self.other_parts not in OTHER_PARTS:
             raise ValueError(
                 f"EngineConfig.other_parts must be one of {OTHER_PARTS}, got {self.other_parts!r}"
             )
+        if not 0.0 <= self.joint_fraction <= 1.0:
+            raise ValueError(f"EngineConfig.joint_fraction must be in [0, 1], got {self.joint_fraction}")
+        if self.joint_noise < 0.0:
+            raise ValueError(f"EngineConfig.joint_noise must be >= 0, got {self.joint_noise}")
 
 
 @struct.dataclass
@@ -296,7 +310,9 @@ class Engine:
 
     def choose_actions(self, key: jax.Array, st: State, visible: jax.Array) -> Actions:
         """One action per entry of ``st.static``: a visible point of the part (or of the static body,
-        uniformly among the candidates), its camera-facing normal, u uniform on the sphere.
+        uniformly among the candidates), its camera-facing normal, u uniform on the sphere; with
+        ``joint_fraction`` > 0 that share of the part actions pulls along the joint instead
+        (:meth:`joint_directions`). World frame.
 
         The two candidate sets are per state: their cumulative counts are computed once and each
         action draws by binary search (a (K, P) candidate mask per state is never formed).
@@ -319,7 +335,29 @@ class Engine:
         n = n * jnp.where(jnp.sum((st.camera_position - p) * n, axis=-1) >= 0, 1.0, -1.0)[..., None]
         u = jax.random.normal(kb, (*shape, 3))
         u = u / jnp.linalg.norm(u, axis=-1, keepdims=True)
+        if self.cfg.joint_fraction > 0.0:  # static: the paper's stream is unchanged at 0
+            kc, kd = jax.random.split(jax.random.fold_in(key, 1))
+            along, ok = self.joint_directions(kc, st, p)
+            use = (jax.random.uniform(kd, shape) < self.cfg.joint_fraction) & ok & ~st.static
+            u = jnp.where(use[..., None], along, u)
         return Actions(p, n, u, st.static, jnp.where(st.static, ok_static, ok_part))
+
+    def joint_directions(self, key: jax.Array, st: State, p: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """(..., 3) unit pulls along the part's primary joint at points ``p`` (..., 3) of the part in
+        its q0 pose, and (...) bool where that joint moves p at all (lever > 1 mm per unit joint
+        value). World frame.
+
+        u = normalise(s v / |v| + joint_noise g): v the primary slot's column of the point Jacobian at
+        p (a hinge's tangent, a slide's axis), s = +-1 at random (open or close), g ~ N(0, I).
+        """
+        ks, kg = jax.random.split(key)
+        jac = jax.vmap(lambda x: point_jacobian(st.pose0, x, self.kinds))(p.reshape(-1, 3))  # (K, 3, S)
+        v = jnp.take(jac, st.params.primary, axis=-1).reshape(p.shape)  # (..., 3)
+        lever = jnp.linalg.norm(v, axis=-1)
+        sign = jnp.where(jax.random.bernoulli(ks, 0.5, lever.shape), 1.0, -1.0)
+        u = sign[..., None] * v / jnp.maximum(lever, 1e-9)[..., None]
+        u = u + self.cfg.joint_noise * jax.random.normal(kg, p.shape)
+        return u / jnp.maximum(jnp.linalg.norm(u, axis=-1, keepdims=True), 1e-9), lever > 1e-3
 
     def choose_action(self, key: jax.Array, lib: ObjectLibrary, st: State, visible: jax.Array):
         """(p, n, u, valid) of the action of a single-action state (:meth:`choose_actions`)."""
