@@ -10,7 +10,9 @@ predicted parts are the ground-truth parts) and prints, per run folder given:
 - **coverage**: ground-truth movable parts examined (a predicted part was mapped to them), and those
   some action held (the cup welded to them) without any predicted part being mapped there;
 - **actions**: shares that found no surface near the planned point (void), held a static body, or held
-  a movable part, and the share of those that moved it (ASR's success);
+  a movable part, and the share of those that moved it (ASR's success); the same shares by the
+  action's place in its predicted part (its first action, drawn among all unexamined points; the 2nd
+  and 3rd; the 4th on, planned on an anticipated state that has drifted furthest);
 - **travel**: the median distance the part's centroid is anticipated to move, and observed to move,
   from the start of its examination to its end (normal and anomalous parts apart), and the median
   number of actions per predicted part;
@@ -236,6 +238,27 @@ def _held(action: dict, link: str) -> str:
     return "end_state" if action["end_state"] else "part"
 
 
+ACTION_PLACES = (("first", 0, 1), ("2-3", 1, 3), ("4+", 3, None))  # (name, start, stop) in a part
+
+
+def outcome_by_place(results: list[dict]) -> dict:
+    """{place: {"actions": n, "void": share, "static": share, "part": share}} for the places of
+    ``ACTION_PLACES`` (an action's index among its predicted part's actions)."""
+    out = {}
+    for name, start, stop in ACTION_PLACES:
+        acts = [a for res in results for part in actions_by_part(res) for a in part[start:stop]]
+        n = max(len(acts), 1)
+        void = sum(a["void"] for a in acts)
+        static = sum(a["link"] is None and not a["void"] for a in acts)
+        out[name] = {
+            "actions": len(acts),
+            "void": void / n,
+            "static": static / n,
+            "part": 1 - (void + static) / n,
+        }
+    return out
+
+
 def report(results: list[dict]) -> dict:
     """Coverage, action outcomes, travel and AUROC (both mappings) of one run's results."""
     actions = [a for res in results for a in res["actions"]]
@@ -275,6 +298,7 @@ def report(results: list[dict]) -> dict:
         "static": sum(a["link"] is None and not a["void"] for a in actions) / n,
         "held": len(held) / n,
         "held_moved": sum(a["success"] for a in held) / max(len(held), 1),
+        "by_place": outcome_by_place(results),
         "predicted_parts": len(steps),
         "predicted_parts_static": sum(p["link"] is None for res in results for p in res["predicted_parts"]),
         "steps_per_part": median(steps),
@@ -307,6 +331,13 @@ def _print(run: str, r: dict) -> None:
     print(
         f"  actions: {r['actions']}; void {100 * r['void']:.0f}%, static body {100 * r['static']:.0f}%, "
         f"movable part {100 * r['held']:.0f}% (of which moved {100 * r['held_moved']:.0f}%)"
+    )
+    print(
+        "  actions by place in their predicted part (void / static body / movable part): "
+        + "; ".join(
+            f"{name} ({v['actions']}) {100 * v['void']:.0f} / {100 * v['static']:.0f} / {100 * v['part']:.0f}%"
+            for name, v in r["by_place"].items()
+        )
     )
     tn, ta = r["travel_normal"], r["travel_anomalous"]
     print(

@@ -336,6 +336,17 @@ def test_ours_wiring_with_a_random_prior(cabinet_bench, tmp_path, state_update, 
     steps = {(o, p): int(r["steps"]) for (o, p), r in rows.items()}
     assert rep["examined"] == sum(v > 0 for v in steps.values())
     assert rep["actions"] == sum(len(r["actions"]) for r in results)
+    places = rep["by_place"]  # every action has one place; a part's first action opens it
+    assert sum(v["actions"] for v in places.values()) == rep["actions"]
+    assert places["first"]["actions"] == rep["predicted_parts"]
+    first = [
+        res["actions"][sum(p["steps"] for p in res["predicted_parts"][:i])]
+        for res in results
+        for i in range(len(res["predicted_parts"]))
+    ]
+    assert places["first"]["void"] == pytest.approx(np.mean([a["void"] for a in first]))
+    for v in places.values():
+        assert v["void"] + v["static"] + v["part"] == pytest.approx(1.0)
     for split, a in rep["auroc"].items():
         want = summary["auroc"].get(split)
         if want is not None and np.isfinite(a["mean"]):
