@@ -227,10 +227,9 @@ HELD = ("static", "void", "other", "detached", "end_state", "part")
 
 def _held(action: dict, link: str) -> str:
     """What an action of a predicted part mapped to ``link`` held, one of HELD (first that applies)."""
-    if action["void"]:
-        return "void"
-    if action["link"] is None:
-        return "static"
+    found = surface(action)
+    if found != "part":
+        return found
     if action["link"] != link:
         return "other"
     if action["detached"]:
@@ -241,21 +240,24 @@ def _held(action: dict, link: str) -> str:
 ACTION_PLACES = (("first", 0, 1), ("2-3", 1, 3), ("4+", 3, None))  # (name, start, stop) in a part
 
 
+def surface(action: dict) -> str:
+    """What an executed action's cup found: "void" (no surface near the planned point), "static" (a
+    static body) or "part" (a movable part)."""
+    if action["void"]:
+        return "void"
+    return "static" if action["link"] is None else "part"
+
+
 def outcome_by_place(results: list[dict]) -> dict:
     """{place: {"actions": n, "void": share, "static": share, "part": share}} for the places of
     ``ACTION_PLACES`` (an action's index among its predicted part's actions)."""
+    parts = [acts for res in results for acts in actions_by_part(res)]
     out = {}
     for name, start, stop in ACTION_PLACES:
-        acts = [a for res in results for part in actions_by_part(res) for a in part[start:stop]]
-        n = max(len(acts), 1)
-        void = sum(a["void"] for a in acts)
-        static = sum(a["link"] is None and not a["void"] for a in acts)
-        out[name] = {
-            "actions": len(acts),
-            "void": void / n,
-            "static": static / n,
-            "part": 1 - (void + static) / n,
-        }
+        found = Counter(surface(a) for acts in parts for a in acts[start:stop])
+        n = sum(found.values())
+        void, static = found["void"] / max(n, 1), found["static"] / max(n, 1)
+        out[name] = {"actions": n, "void": void, "static": static, "part": 1 - void - static}
     return out
 
 
@@ -294,8 +296,8 @@ def report(results: list[dict]) -> dict:
         "examined": sum(r["examined"] for r in rows),
         "touched_not_examined": sum(r["touched"] and not r["examined"] for r in rows),
         "actions": len(actions),
-        "void": sum(a["void"] for a in actions) / n,
-        "static": sum(a["link"] is None and not a["void"] for a in actions) / n,
+        "void": sum(surface(a) == "void" for a in actions) / n,
+        "static": sum(surface(a) == "static" for a in actions) / n,
         "held": len(held) / n,
         "held_moved": sum(a["success"] for a in held) / max(len(held), 1),
         "by_place": outcome_by_place(results),

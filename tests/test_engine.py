@@ -612,9 +612,7 @@ def test_joint_aligned_actions_follow_the_two_link_joints(engine, library):
     hinge = np.array([-TWO_LINK["depth"] / 2 - TWO_LINK["wall"], -TWO_LINK["width"] / 2, 0.0])
     links = meta.part_links[0]
 
-    def sample(cfg, num=128):
-        eng = Engine(cfg)
-
+    def sample(eng, num=128):
         def one(key):
             st = eng.sample_state(key, two_link, K)
             cloud, visible = eng.observe(jax.random.fold_in(key, 1), two_link, st)
@@ -636,16 +634,16 @@ def test_joint_aligned_actions_follow_the_two_link_joints(engine, library):
         return angle[lever > 2e-3], np.sign(cos)[lever > 2e-3], sel
 
     exact = dataclasses.replace(CFG, joint_fraction=1.0, joint_noise=0.0)
-    part, _, a = sample(exact)
+    part, _, a = sample(Engine(exact))
     angle, sign, _ = angles(part, a)
     assert len(angle) > 300 and angle.max() < 0.1
     assert stats.binomtest(int((sign > 0).sum()), len(sign)).pvalue > 1e-3  # open and close alike
     noisy = dataclasses.replace(CFG, joint_fraction=1.0)
-    part, q0, a = sample(noisy)
+    part, q0, a = sample(Engine(noisy))
     angle, _, sel = angles(part, a)
     # |g_perp| of a 0.3-std Gaussian is Rayleigh: median 0.35, i.e. about 19 deg off the joint
     assert 14 < np.median(angle) < 25
-    part_u, _, uniform = sample(CFG)
+    part_u, _, uniform = sample(engine)  # the module's engine: CFG, the paper's sampler
     np.testing.assert_array_equal(part_u, part)  # same states, points and normals; only u differs
     np.testing.assert_allclose(uniform.position, a.position)
     assert np.median(angles(part_u, uniform)[0]) > 45
@@ -663,6 +661,9 @@ def test_joint_aligned_actions_follow_the_two_link_joints(engine, library):
 
     along, random = displacement(a), displacement(uniform)
     assert np.median(along) > 2 * np.median(random) and np.median(along) > 0.03
+    for bad in ({"joint_fraction": 1.5}, {"joint_fraction": -0.1}, {"joint_noise": -1.0}):
+        with pytest.raises(ValueError, match=f"EngineConfig.{next(iter(bad))}"):
+            dataclasses.replace(CFG, **bad)
 
 
 def test_end_state_flags_parts_at_their_limits(engine, library):

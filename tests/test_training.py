@@ -348,6 +348,12 @@ def test_moving_weight_flag_reaches_the_loss_and_bad_uses_are_refused(tmp_path, 
     assert train_cli.main(["--moving-weight", "4", "--resume", "--out", str(tmp_path / "b")]) == 2
     assert train_cli.main(["--moving-weight", "4", "--model", "where2act", "--out", str(tmp_path / "c")]) == 2
     assert train_cli.main(["--moving-weight", "0", "--preset", "cpu", "--out", str(tmp_path / "d")]) == 2
+    # --joint-fraction reaches the engine's config; outside [0, 1] it is refused before any work
+    assert train_cli.main(["--joint-fraction", "0.5", "--preset", "cpu", "--out", str(tmp_path / "e")]) == 1
+    assert seen["cfg"].joint_fraction == 0.5
+    for bad in ("1.5", "-0.1"):
+        assert train_cli.main(["--joint-fraction", bad, "--preset", "cpu", "--out", str(tmp_path / "f")]) == 2
+        assert not (tmp_path / "f").exists()
     # A saved run's loss round-trips through config.json (what --resume reads back).
     cfg = dataclasses.replace(
         training.TrainConfig(), loss=dataclasses.replace(training.LossConfig(), moving_weight=3.0)

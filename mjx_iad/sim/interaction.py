@@ -58,11 +58,11 @@ class EngineConfig:
     other_parts: str = "rest"
     # Share of the part actions whose u follows the joint: the unit velocity of p under the part's
     # primary joint, sign drawn at random, plus an isotropic Gaussian of std ``joint_noise`` before
-    # renormalising (0.3: a median 20 deg off the joint). 0 is the paper's sampler (u uniform on the
+    # renormalising (0.3: a median 19 deg off the joint). 0 is the paper's sampler (u uniform on the
     # sphere). Why: under uniform u few pulls follow a joint, so the outcomes that the AD loop's
     # informed actions produce (a part pulled along its joint moves the whole 0.18 m action, up to
     # its stop) are rare in the data and the prior anticipates a fraction of them
-    # (docs/evaluation.md, "joint-aligned actions").
+    # (docs/evaluation.md, "joint-aligned training actions", ninth session).
     joint_fraction: float = 0.0
     joint_noise: float = 0.3
 
