@@ -138,6 +138,15 @@ def _parser() -> argparse.ArgumentParser:
         "action left its point still (observed motion < 1 cm) (default AnticipationConfig.end_state_rule)",
     )
     ap.add_argument(
+        "--part-memory",
+        choices=("union", "first", "consensus"),
+        default=None,
+        help="what a finished part adds to the part memory B (the points later parts may not start from, "
+        "and the part's trajectory points): union = every step's predicted mask; first = the mask of its "
+        "first step, predicted on the state where its examination began; consensus = the points in at "
+        "least half of its step masks (default AnticipationConfig.part_memory)",
+    )
+    ap.add_argument(
         "--action-anchor",
         choices=("planned", "tracked"),
         default=None,
@@ -240,7 +249,7 @@ def main(argv: list[str] | None = None) -> int:
 
     chosen = {
         k: getattr(args, k)
-        for k in ("temperature", "min_confidence", "min_movability", "end_state_rule")
+        for k in ("temperature", "min_confidence", "min_movability", "end_state_rule", "part_memory")
         if getattr(args, k) is not None
     }
     try:

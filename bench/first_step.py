@@ -67,7 +67,35 @@ def first_step(prior, prep, directions: np.ndarray, seed: int) -> dict:
     # (P * U,) point-major, as the grid
     on_static = np.repeat(static[scores["cloud_index"]], directions.shape[0])
     shares = static_shares(on_static, scores["confidence"].reshape(-1), scores["movability"].reshape(-1), cfg)
-    return {"static_points": float(static.mean()), **shares}
+    points = point_shares(static[scores["cloud_index"]], scores["confidence"], scores["movability"], cfg)
+    return {"static_points": float(static.mean()), **shares, **points}
+
+
+POINT_AGGREGATES = ("max", "mean", "passing")
+
+
+def point_aggregates(confidence: np.ndarray, omega: np.ndarray, cfg) -> dict[str, np.ndarray]:
+    """Per candidate point, over its U directions (confidence, omega (P, U)): the largest Omega, the
+    mean Omega, and the share of directions that pass both filters (Where2Act's actionability: how
+    many pulls would move the point, not how far the best one would)."""
+    from mjx_iad.anticipation import passes_filters
+
+    passed = passes_filters(confidence, omega, cfg)  # (P, U)
+    return {"max": omega.max(-1), "mean": omega.mean(-1), "passing": passed.mean(-1)}
+
+
+def point_shares(on_static: np.ndarray, confidence: np.ndarray, omega: np.ndarray, cfg) -> dict:
+    """For each per-point aggregate: the AUROC of it separating movable from static candidate points
+    (on_static (P,) bool) and the static share among the 5% of points it ranks highest."""
+    from sklearn.metrics import roc_auc_score
+
+    both = on_static.any() and (~on_static).any()
+    out = {}
+    for name, value in point_aggregates(confidence, omega, cfg).items():
+        top = np.argsort(value)[-max(1, len(value) // 20) :]
+        out[f"point_{name}_auroc"] = float(100 * roc_auc_score(~on_static, value)) if both else float("nan")
+        out[f"point_{name}_static_top5"] = float(on_static[top].mean())
+    return out
 
 
 def static_shares(on_static: np.ndarray, confidence: np.ndarray, omega: np.ndarray, cfg) -> dict:
@@ -143,6 +171,18 @@ def main(argv: list[str] | None = None) -> int:
             f"| {path} | {r['objects']} | {m['static_points']:.2f} | {m['static_passing']:.2f} | {m['static_mass']:.2f} "
             f"| {m['static_top1']:.2f} | {m['omega_static_median']:.3f} / {m['omega_movable_median']:.3f} | {m['omega_auroc']:.1f} |"
         )
+    print()
+    print("Per point, over its directions (AUROC movable vs static points; static share of the top 5%):")
+    print(
+        "| bundle | "
+        + " | ".join(f"{a} Omega" if a != "passing" else "passing share" for a in POINT_AGGREGATES)
+        + " |"
+    )
+    print("|---|" + "---|" * len(POINT_AGGREGATES))
+    for path, r in results.items():
+        m = r["mean"]
+        cells = [f"{m[f'point_{a}_auroc']:.1f} ({m[f'point_{a}_static_top5']:.2f})" for a in POINT_AGGREGATES]
+        print(f"| {path} | " + " | ".join(cells) + " |")
     if args.json:
         args.json.write_text(json.dumps(results, indent=1))
     return 0

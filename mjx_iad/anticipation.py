@@ -97,12 +97,21 @@ class AnticipationConfig:
     reversal: bool = True  # then drive the part back to its other end state
     max_parts: int = 8
     min_unexamined_fraction: float = 0.02  # stop when fewer points are unexamined
+    # What a finished part adds to B: "union" of its step masks (each step's B+), "first" the mask of its
+    # first step only (predicted on the state where the part's examination began, before any anticipated
+    # motion moved it), "consensus" the points in at least half of its step masks (the first mask where
+    # no point is). A step mask predicted on a moved state spills onto the static points the moved part
+    # now overlaps; the union keeps every spill, and the cloud is used up within ~3 parts.
+    part_memory: str = "union"
 
     def __post_init__(self):
         from converters.errors import InputError, require_choice
 
         require_choice(
             self.end_state_rule, ("token", "hazard", "observed"), "AnticipationConfig.end_state_rule", "rule"
+        )
+        require_choice(
+            self.part_memory, ("union", "first", "consensus"), "AnticipationConfig.part_memory", "memory"
         )
         require_choice(
             self.movability_frame, ("local", "camera"), "AnticipationConfig.movability_frame", "frame"
@@ -333,23 +342,39 @@ def select_action(
 class PartMemory:
     """The paper's part memory: B (``examined``) and B+ (``current``) over the N points of S_t."""
 
-    def __init__(self, num_points: int):
+    def __init__(self, num_points: int, rule: str = "union"):
+        self.rule = rule  # AnticipationConfig.part_memory
         self.examined = np.zeros(num_points, bool)  # B
         self.current = np.ones(num_points, bool)  # B+
         self.part_union = np.zeros(num_points, bool)
+        self._votes = np.zeros(num_points, np.int32)
+        self._first = np.zeros(num_points, bool)
+        self._steps = 0
 
     def start_part(self) -> None:
         """B+ <- 1 - B: a new part may be anywhere not yet examined."""
         self.current = ~self.examined
         self.part_union = np.zeros_like(self.examined)
+        self._votes[:] = 0
+        self._steps = 0
 
     def update(self, mask: np.ndarray) -> None:
         """After a step: B+ <- the predicted mask (outside B)."""
         self.current = mask & ~self.examined
-        self.part_union |= self.current
+        if self._steps == 0:
+            self._first = self.current.copy()
+        if self.rule == "union":
+            self.part_union |= self.current
+        elif self.rule == "first":
+            self.part_union = self._first
+        else:  # consensus; the first step's mask where no point is in half of them (masks that wander)
+            self._votes += self.current
+            agreed = 2 * self._votes >= self._steps + 1
+            self.part_union = agreed if agreed.any() else self._first
+        self._steps += 1
 
     def finish_part(self) -> None:
-        """B <- B or (the union of the part's step masks)."""
+        """B <- B or the part's mask (``rule``: the union of its step masks, the first, or their consensus)."""
         self.examined |= self.part_union
 
     @property
@@ -537,7 +562,7 @@ def _planner(
     rng = np.random.default_rng(seed)
     n = len(xyz)
     xyz, normal = xyz.astype(np.float32).copy(), normal.astype(np.float32).copy()
-    memory = PartMemory(n)
+    memory = PartMemory(n, cfg.part_memory)
     parts: list[PartPlan] = []
     calls = 0
     stop = "max_parts"

@@ -16,6 +16,7 @@ from scipy.spatial.transform import Rotation
 from sklearn.cluster import DBSCAN
 from sklearn.metrics import adjusted_rand_score
 
+from converters.errors import InputError
 from mjx_iad import anticipation
 from mjx_iad.anticipation import AnticipationConfig
 
@@ -216,6 +217,43 @@ def test_part_memory_update():
     mem.update(np.ones(10, bool))  # a mask never re-enters examined parts
     np.testing.assert_array_equal(mem.current, ~mem.examined)
     assert mem.unexamined_fraction == 0.5
+
+
+@pytest.mark.parametrize(
+    "rule, examined",
+    [
+        ("union", [0, 1, 2, 3, 4, 5, 6]),  # every step's mask
+        ("first", [0, 1, 2]),  # the first step's only
+        ("consensus", [1, 2, 3]),  # in at least 2 of the 3 masks
+    ],
+)
+def test_part_memory_rules(rule, examined):
+    masks = [[0, 1, 2], [1, 2, 3, 4], [3, 5, 6, 1, 2]]  # a mask that wanders off over three steps
+    mem = anticipation.PartMemory(10, rule)
+    mem.start_part()
+    for m in masks:
+        mem.update(np.isin(np.arange(10), m))
+    np.testing.assert_array_equal(
+        mem.current, np.isin(np.arange(10), masks[-1])
+    )  # B+ is the latest either way
+    mem.finish_part()
+    np.testing.assert_array_equal(np.flatnonzero(mem.examined), examined)
+    mem.start_part()
+    np.testing.assert_array_equal(mem.current, ~mem.examined)
+
+
+def test_part_memory_consensus_falls_back_to_the_first_mask():
+    mem = anticipation.PartMemory(6, "consensus")
+    mem.start_part()
+    for m in ([0, 1], [2, 3], [4, 5]):  # three disjoint masks: no point in two of them
+        mem.update(np.isin(np.arange(6), m))
+    mem.finish_part()
+    np.testing.assert_array_equal(np.flatnonzero(mem.examined), [0, 1])
+
+
+def test_part_memory_rule_is_validated():
+    with pytest.raises(InputError, match="part_memory"):
+        AnticipationConfig(part_memory="intersection")
 
 
 # ---------------------------------------------------------------------------------------------

@@ -694,6 +694,7 @@ def test_cli_help_lists_every_flag(capsys):
         "--min-confidence",
         "--min-movability",
         "--end-state-rule",
+        "--part-memory",
         "--part-map",
         "--action-anchor",
         "--state-update",
@@ -710,6 +711,7 @@ def test_cli_help_lists_every_flag(capsys):
         ["--min-movability", "-0.1"],
         ["--min-confidence", "1"],
         ["--min-confidence", "-0.5"],
+        ["--part-memory", "intersection"],
     ],
 )
 def test_cli_refuses_bad_anticipation_values(args, tmp_path, capsys):

@@ -12,7 +12,8 @@ T0=$(date +%s)
 export JAX_PLATFORMS=cpu MUJOCO_GL=egl
 nproc
 SCALE=${SCALE:-paper}
-python -m mjx_iad.benchmark build -o runs/bench_$SCALE --scale $SCALE --convert -q || exit 1
+# A warm machine keeps the last call's build (ignored outputs stay between calls).
+[ -f runs/bench_$SCALE/manifest.jsonl ] || python -m mjx_iad.benchmark build -o runs/bench_$SCALE --scale $SCALE --convert -q || exit 1
 echo "bench built after $(( $(date +%s) - T0 )) s"
 mkdir -p runs/eval
 while read -r NAME FLAGS; do
