@@ -343,10 +343,12 @@ class PartMemory:
     """The paper's part memory: B (``examined``) and B+ (``current``) over the N points of S_t."""
 
     def __init__(self, num_points: int, rule: str = "union"):
-        self.rule = rule  # AnticipationConfig.part_memory
+        if rule not in ("union", "first", "consensus"):
+            raise ValueError(f"PartMemory rule {rule!r}: use union, first or consensus")
+        self.rule = rule  # AnticipationConfig.part_memory: what a finished part adds to B
         self.examined = np.zeros(num_points, bool)  # B
         self.current = np.ones(num_points, bool)  # B+
-        self.part_union = np.zeros(num_points, bool)
+        self.part_mask = np.zeros(num_points, bool)  # what the part adds to B when it is done
         self._votes = np.zeros(num_points, np.int32)
         self._first = np.zeros(num_points, bool)
         self._steps = 0
@@ -354,7 +356,7 @@ class PartMemory:
     def start_part(self) -> None:
         """B+ <- 1 - B: a new part may be anywhere not yet examined."""
         self.current = ~self.examined
-        self.part_union = np.zeros_like(self.examined)
+        self.part_mask = np.zeros_like(self.examined)
         self._votes[:] = 0
         self._steps = 0
 
@@ -364,18 +366,18 @@ class PartMemory:
         if self._steps == 0:
             self._first = self.current.copy()
         if self.rule == "union":
-            self.part_union |= self.current
+            self.part_mask |= self.current
         elif self.rule == "first":
-            self.part_union = self._first
+            self.part_mask = self._first
         else:  # consensus; the first step's mask where no point is in half of them (masks that wander)
             self._votes += self.current
             agreed = 2 * self._votes >= self._steps + 1
-            self.part_union = agreed if agreed.any() else self._first
+            self.part_mask = agreed if agreed.any() else self._first
         self._steps += 1
 
     def finish_part(self) -> None:
         """B <- B or the part's mask (``rule``: the union of its step masks, the first, or their consensus)."""
-        self.examined |= self.part_union
+        self.examined |= self.part_mask
 
     @property
     def unexamined_fraction(self) -> float:
@@ -522,7 +524,7 @@ class PartPlan:
     index: int
     start_xyz: np.ndarray  # (N, 3) the state S when the part's examination began
     steps: list[Step] = field(default_factory=list)
-    mask: np.ndarray | None = None  # (N,) bool union of the step masks (what joined B)
+    mask: np.ndarray | None = None  # (N,) bool what joined B (AnticipationConfig.part_memory)
 
     def transforms(self) -> np.ndarray:
         """(T, 4, 4) the anticipated per-step motions."""
@@ -663,7 +665,7 @@ def _planner(
         if not part.steps:
             stop = "no_movable_region"
             break
-        part.mask = memory.part_union.copy()
+        part.mask = memory.part_mask.copy()
         memory.finish_part()
         parts.append(part)
     return Plan(parts, stop, calls)
