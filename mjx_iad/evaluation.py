@@ -1005,6 +1005,17 @@ def config_from_json(text: str) -> LoopConfig:
     return config_from_dict(LoopConfig, json.loads(text))
 
 
+def _with_defaults(config: dict, defaults: dict) -> dict:
+    """``config`` (a run.json's, as JSON) with the keys it lacks taken from ``defaults``, nested dicts too."""
+    out = dict(config)
+    for key, value in defaults.items():
+        if key not in out:
+            out[key] = value
+        elif isinstance(value, dict) and isinstance(out[key], dict):
+            out[key] = _with_defaults(out[key], value)
+    return out
+
+
 def run_benchmark(
     bench: str | Path,
     out: str | Path,
@@ -1057,6 +1068,8 @@ def run_benchmark(
     keyed = {k: v for k, v in json.loads(json.dumps(run["config"])).items() if k not in ("video", "figures")}
     if run_file.is_file():
         old = json.loads(run_file.read_text())
+        # A setting added after OUT was written reads as its default, the behaviour OUT was made with.
+        old["config"] = _with_defaults(old["config"], json.loads(json.dumps(LoopConfig().to_dict())))
         if {k: v for k, v in old["config"].items() if k not in ("video", "figures")} != keyed or old.get(
             "checkpoint"
         ) != run["checkpoint"]:

@@ -430,6 +430,14 @@ def test_resume_after_a_kill(cabinet_bench, tmp_path):
     again = _scores(out)
     for key, row in first.items():
         assert float(again[key]["score"]) == pytest.approx(float(row["score"]), abs=1e-9), key
+    # A run.json written before a setting existed resumes as that setting's default (nothing recomputed).
+    run_file = out / "run.json"
+    run = json.loads(run_file.read_text())
+    del run["config"]["anticipation"]["part_memory"]
+    run_file.write_text(json.dumps(run))
+    kept = {p.name: p.stat().st_mtime_ns for p in (out / "objects").glob("*.json")}
+    assert evaluate.main(_evaluate_cmd(cabinet_bench, out)[2:]) == 0
+    assert {p.name: p.stat().st_mtime_ns for p in (out / "objects").glob("*.json")} == kept
     # Another configuration in the same OUT is refused.
     other = _evaluate_cmd(cabinet_bench, out)[2:]
     other[other.index("true")] = "flow"
