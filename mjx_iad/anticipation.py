@@ -65,6 +65,9 @@ from mjx_iad.sim.outcome import OutcomeConfig
 PHASES = ("forward", "overshoot", "reverse")
 
 
+PART_MEMORY_RULES = ("union", "first", "consensus")  # AnticipationConfig.part_memory
+
+
 @dataclass(frozen=True)
 class AnticipationConfig:
     first_points: int = 1000  # N_p at a part's first step (paper, section 4.2)
@@ -110,9 +113,7 @@ class AnticipationConfig:
         require_choice(
             self.end_state_rule, ("token", "hazard", "observed"), "AnticipationConfig.end_state_rule", "rule"
         )
-        require_choice(
-            self.part_memory, ("union", "first", "consensus"), "AnticipationConfig.part_memory", "memory"
-        )
+        require_choice(self.part_memory, PART_MEMORY_RULES, "AnticipationConfig.part_memory", "memory")
         require_choice(
             self.movability_frame, ("local", "camera"), "AnticipationConfig.movability_frame", "frame"
         )
@@ -343,8 +344,8 @@ class PartMemory:
     """The paper's part memory: B (``examined``) and B+ (``current``) over the N points of S_t."""
 
     def __init__(self, num_points: int, rule: str = "union"):
-        if rule not in ("union", "first", "consensus"):
-            raise ValueError(f"PartMemory rule {rule!r}: use union, first or consensus")
+        if rule not in PART_MEMORY_RULES:
+            raise ValueError(f"PartMemory rule {rule!r}: use one of {', '.join(PART_MEMORY_RULES)}")
         self.rule = rule  # AnticipationConfig.part_memory: what a finished part adds to B
         self.examined = np.zeros(num_points, bool)  # B
         self.current = np.ones(num_points, bool)  # B+

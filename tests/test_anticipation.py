@@ -252,8 +252,14 @@ def test_part_memory_consensus_falls_back_to_the_first_mask():
 
 
 def test_part_memory_rule_is_validated():
+    import evaluate
+
     with pytest.raises(InputError, match="part_memory"):
         AnticipationConfig(part_memory="intersection")
+    with pytest.raises(ValueError, match="intersection"):
+        anticipation.PartMemory(4, "intersection")
+    (flag,) = [a for a in evaluate._parser()._actions if "--part-memory" in a.option_strings]
+    assert tuple(flag.choices) == anticipation.PART_MEMORY_RULES
 
 
 # ---------------------------------------------------------------------------------------------
