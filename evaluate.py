@@ -139,11 +139,8 @@ def _parser() -> argparse.ArgumentParser:
     )
     ap.add_argument(
         "--part-memory",
-        choices=(
-            "union",
-            "first",
-            "consensus",
-        ),  # anticipation.PART_MEMORY_RULES (not imported: --help stays fast)
+        # anticipation.PART_MEMORY_RULES, written out so that --help does not import JAX (a test checks)
+        choices=("union", "first", "consensus"),
         default=None,
         help="what a finished part adds to the part memory B (the points later parts may not start from, "
         "and the part's trajectory points): union = every step's predicted mask; first = the mask of its "
