@@ -349,16 +349,15 @@ class PartMemory:
         self.rule = rule  # AnticipationConfig.part_memory: what a finished part adds to B
         self.examined = np.zeros(num_points, bool)  # B
         self.current = np.ones(num_points, bool)  # B+
-        self.part_mask = np.zeros(num_points, bool)  # what the part adds to B when it is done
-        self._votes = np.zeros(num_points, np.int32)
-        self._first = np.zeros(num_points, bool)
+        self._votes = np.zeros(num_points, np.int32)  # how many of the part's step masks hold each point
+        self._first = np.zeros(num_points, bool)  # the part's first step mask
         self._steps = 0
 
     def start_part(self) -> None:
         """B+ <- 1 - B: a new part may be anywhere not yet examined."""
         self.current = ~self.examined
-        self.part_mask = np.zeros_like(self.examined)
         self._votes[:] = 0
+        self._first[:] = False
         self._steps = 0
 
     def update(self, mask: np.ndarray) -> None:
@@ -366,18 +365,23 @@ class PartMemory:
         self.current = mask & ~self.examined
         if self._steps == 0:
             self._first = self.current.copy()
-        if self.rule == "union":
-            self.part_mask |= self.current
-        elif self.rule == "first":
-            self.part_mask = self._first
-        else:  # consensus; the first step's mask where no point is in half of them (masks that wander)
-            self._votes += self.current
-            agreed = 2 * self._votes >= self._steps + 1
-            self.part_mask = agreed if agreed.any() else self._first
+        self._votes += self.current
         self._steps += 1
 
+    @property
+    def part_mask(self) -> np.ndarray:
+        """(N,) bool what the part adds to B when it is done (``rule``): the union of its step masks, the
+        first, or the points in at least half of them (the first where no point is: masks that wander)."""
+        if self.rule == "union":
+            return self._votes > 0
+        if self.rule == "consensus" and self._steps:
+            agreed = 2 * self._votes >= self._steps
+            if agreed.any():
+                return agreed
+        return self._first.copy()
+
     def finish_part(self) -> None:
-        """B <- B or the part's mask (``rule``: the union of its step masks, the first, or their consensus)."""
+        """B <- B or the part's mask."""
         self.examined |= self.part_mask
 
     @property
@@ -666,7 +670,7 @@ def _planner(
         if not part.steps:
             stop = "no_movable_region"
             break
-        part.mask = memory.part_mask.copy()
+        part.mask = memory.part_mask
         memory.finish_part()
         parts.append(part)
     return Plan(parts, stop, calls)

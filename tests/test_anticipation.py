@@ -233,9 +233,8 @@ def test_part_memory_rules(rule, examined):
     mem.start_part()
     for m in masks:
         mem.update(np.isin(np.arange(10), m))
-    np.testing.assert_array_equal(
-        mem.current, np.isin(np.arange(10), masks[-1])
-    )  # B+ is the latest either way
+    # B+ is the latest mask whatever the rule
+    np.testing.assert_array_equal(mem.current, np.isin(np.arange(10), masks[-1]))
     mem.finish_part()
     np.testing.assert_array_equal(np.flatnonzero(mem.examined), examined)
     mem.start_part()
