@@ -148,6 +148,23 @@ def _parser() -> argparse.ArgumentParser:
         "least half of its step masks (default AnticipationConfig.part_memory)",
     )
     ap.add_argument(
+        "--probe-radius",
+        type=float,
+        default=None,
+        metavar="M",
+        help="with --state-update observed: a part whose first executed action left its point still "
+        "(observed motion < 1 cm) ends after it as a probe; it is scored like any part, but only its "
+        "mask's points within M metres of the action point join the part memory B and it does not count "
+        "towards the 8 parts (0 = no probes, the paper's loop; default AnticipationConfig.probe_radius)",
+    )
+    ap.add_argument(
+        "--max-probes",
+        type=int,
+        default=None,
+        metavar="N",
+        help="at most N probes per object (default AnticipationConfig.max_probes)",
+    )
+    ap.add_argument(
         "--action-anchor",
         choices=("planned", "tracked"),
         default=None,
@@ -250,7 +267,15 @@ def main(argv: list[str] | None = None) -> int:
 
     chosen = {
         k: getattr(args, k)
-        for k in ("temperature", "min_confidence", "min_movability", "end_state_rule", "part_memory")
+        for k in (
+            "temperature",
+            "min_confidence",
+            "min_movability",
+            "end_state_rule",
+            "part_memory",
+            "probe_radius",
+            "max_probes",
+        )
         if getattr(args, k) is not None
     }
     try:

@@ -305,6 +305,7 @@ def report(results: list[dict]) -> dict:
         "predicted_parts_static": sum(p["link"] is None for res in results for p in res["predicted_parts"]),
         "steps_per_part": median(steps),
         "stop_reasons": dict(Counter(res.get("stop_reason", "") for res in results)),
+        "probes": sum(res.get("probes", 0) for res in results),
         "travel_normal": {"anticipated": median(travel[0][0]), "observed": median(travel[0][1])},
         "travel_anomalous": {"anticipated": median(travel[1][0]), "observed": median(travel[1][1])},
         "steps_normal": step_agreement(results),
@@ -328,7 +329,8 @@ def _print(run: str, r: dict) -> None:
     print(
         f"  coverage: {r['examined']}/{r['parts']} examined, {r['touched_not_examined']} held by an action "
         f"but not examined; {r['predicted_parts']} predicted parts, {r['predicted_parts_static']} voted static, "
-        f"{r['steps_per_part']:.0f} actions each (median); stops {r['stop_reasons']}"
+        f"{r['steps_per_part']:.0f} actions each (median), {r['probes']} of them probes; stops "
+        f"{r['stop_reasons']}"
     )
     print(
         f"  actions: {r['actions']}; void {100 * r['void']:.0f}%, static body {100 * r['static']:.0f}%, "

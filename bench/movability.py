@@ -60,6 +60,12 @@ def _parser() -> argparse.ArgumentParser:
         "--zbuffer", type=int, default=64, help="engine camera resolution, pixels a side (default 64)"
     )
     ap.add_argument("--seed", type=int, default=777, help="seed of the objects and the data (default 777)")
+    ap.add_argument(
+        "--per-category",
+        action="store_true",
+        help="also print, per category, the moving actions' one-step error, direction error and mean "
+        "|t_L| predicted / true, and the objects' size (where a category set's error comes from)",
+    )
     ap.add_argument("--json", default=None, help="also write the numbers to this JSON file")
     return ap
 
@@ -133,6 +139,54 @@ def measure(bundle, batch, min_movability: float) -> dict:
     }
 
 
+def per_category(bundle, batch, categories: list[str], extents) -> dict:
+    """Per category (library order ``categories``): the moving actions' statistics (numpy floats).
+
+    ``extents`` (O,) is each library object's largest bounding-box side in metres.
+    """
+    import numpy as np
+
+    from mjx_iad.model.motion_prior import MotionPrior
+
+    model, params = bundle.model, bundle.params
+    features = model.apply(
+        {"params": params}, batch.cloud.xyz, batch.cloud.features, train=False, method=MotionPrior.encode
+    )
+    motion = model.apply(
+        {"params": params},
+        features,
+        batch.cloud_index,
+        batch.position,
+        batch.direction,
+        method=MotionPrior.motion,
+    )
+    obj = np.broadcast_to(np.asarray(batch.object)[:, None], batch.valid.shape)  # (B, K)
+    moving = np.asarray(batch.valid) & np.asarray(batch.success)
+    t_pred = np.asarray(motion.local_translation)  # (B, K, 3) metres
+    t_true = np.asarray(batch.local_translation)
+    out = {}
+    for name in sorted(set(categories)):
+        objects = [i for i, c in enumerate(categories) if c == name]
+        sel = moving & np.isin(obj, objects)
+        if not sel.any():
+            continue
+        tp, tt = t_pred[sel], t_true[sel]
+        out[name] = {
+            "moving_actions": int(sel.sum()),
+            "success_rate": float(
+                np.asarray(batch.success)[np.asarray(batch.valid) & np.isin(obj, objects)].mean()
+            ),
+            "step_error_ratio_moving": float(
+                np.median(np.linalg.norm(tp - tt, axis=-1) / np.maximum(np.linalg.norm(tt, axis=-1), 1e-9))
+            ),
+            "direction_error_moving_deg": float(np.median(angle_deg(tp, tt))),
+            "mean_translation_pred": float(np.linalg.norm(tp, axis=-1).mean()),
+            "mean_translation_true": float(np.linalg.norm(tt, axis=-1).mean()),
+            "object_extent_m": float(np.mean(np.asarray(extents)[objects])),
+        }
+    return out
+
+
 def least_squares_gain(pred, true) -> float:
     """argmin_k sum |k pred - true|^2 over (M, 3) vectors: sum(pred . true) / sum |pred|^2."""
     import numpy as np
@@ -154,6 +208,14 @@ def rotation_vector(rotation):
     from scipy.spatial.transform import Rotation
 
     return Rotation.from_matrix(rotation).as_rotvec()
+
+
+def _extents(lib):
+    """(O,) each library object's largest bounding-box side over its surface samples, metres."""
+    import numpy as np
+
+    points = np.asarray(lib.points)  # (O, P, 3)
+    return (points.max(axis=1) - points.min(axis=1)).max(axis=-1)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -184,6 +246,7 @@ def main(argv: list[str] | None = None) -> int:
             categories = TEST_CATEGORIES if which == "test" else TRAIN_CATEGORIES
             folders = procedural_objects(Path(tmp) / which, args.objects, categories, args.seed)
             lib, _ = build_library(folders, LibraryConfig(num_points=4096, seed=0))
+            extents = _extents(lib)
             lib = to_device(lib)
             batches = {}
             for path, bundle in bundles.items():
@@ -201,6 +264,16 @@ def main(argv: list[str] | None = None) -> int:
                     )
                 r = measure(bundle, batches[n], floor)
                 results.setdefault(path, {})[which] = r
+                if args.per_category:
+                    names = [Path(f).name.rsplit("_", 1)[0] for f in folders]
+                    r["per_category"] = per_category(bundle, batches[n], names, extents)
+                    for name, c in r["per_category"].items():
+                        print(
+                            f"  {name:16s} extent {c['object_extent_m']:.2f} m, {c['moving_actions']:4d} "
+                            f"moving of success {c['success_rate']:.2f}: one-step error "
+                            f"{c['step_error_ratio_moving']:.2f}, direction {c['direction_error_moving_deg']:.0f} "
+                            f"deg, |t_L| {c['mean_translation_pred']:.3f} / {c['mean_translation_true']:.3f} m"
+                        )
                 print(
                     f"{path} [{which} categories, {r['actions']} actions, success {r['success_rate']:.2f}]: "
                     f"AUROC Omega->success {r['auroc_success']:.1f}, part vs static {r['auroc_part_vs_static']:.1f}; "

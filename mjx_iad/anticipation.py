@@ -106,6 +106,15 @@ class AnticipationConfig:
     # no point is). A step mask predicted on a moved state spills onto the static points the moved part
     # now overlaps; the union keeps every spill, and the cloud is used up within ~3 parts.
     part_memory: str = "union"
+    # Probes (only with evaluation's state_update="observed"; 0 = off, the paper's loop): a part whose
+    # FIRST executed action left its point still (observed motion of p < ``still_distance``) ends after
+    # that action. It is scored and mapped like any part (a jammed part is flagged by its one step),
+    # but only its mask's points within ``probe_radius`` metres of p join B, and it does not count
+    # towards ``max_parts``: a first action that held a static body (55-60% of them with the priors
+    # measured) then costs one action and a patch of B, not up to ``max_steps`` actions and a mask
+    # spread over the static body that would hide the parts beside it. At most ``max_probes``.
+    probe_radius: float = 0.0
+    max_probes: int = 8
 
     def __post_init__(self):
         from converters.errors import InputError, require_choice
@@ -126,6 +135,14 @@ class AnticipationConfig:
                 f"{self.min_confidence})",
                 "use lambda_T > 0 (the paper's 0.3), an Omega floor >= 0 and a confidence cut in [0, 1) "
                 "(the paper's 0.1, or 0 to keep every candidate)",
+            )
+        if not (self.probe_radius >= 0 and self.max_probes >= 0):
+            raise InputError(
+                None,
+                "AnticipationConfig",
+                f"probe_radius must be a distance >= 0 in metres and max_probes >= 0 (got "
+                f"{self.probe_radius}, {self.max_probes})",
+                "use probe_radius 0 (no probes, the paper's loop) or e.g. 0.1 m, and a probe count >= 0",
             )
         if min(self.first_points, self.later_points, self.directions, self.max_steps, self.max_parts) < 1:
             raise InputError(
@@ -380,9 +397,9 @@ class PartMemory:
                 return agreed
         return self._first.copy()
 
-    def finish_part(self) -> None:
-        """B <- B or the part's mask."""
-        self.examined |= self.part_mask
+    def finish_part(self, within: np.ndarray | None = None) -> None:
+        """B <- B or the part's mask (only its points in ``within`` (N,) bool, if given: a probe's patch)."""
+        self.examined |= self.part_mask if within is None else self.part_mask & within
 
     @property
     def unexamined_fraction(self) -> float:
@@ -529,7 +546,8 @@ class PartPlan:
     index: int
     start_xyz: np.ndarray  # (N, 3) the state S when the part's examination began
     steps: list[Step] = field(default_factory=list)
-    mask: np.ndarray | None = None  # (N,) bool what joined B (AnticipationConfig.part_memory)
+    mask: np.ndarray | None = None  # (N,) bool the part's points (AnticipationConfig.part_memory)
+    probe: bool = False  # one still action (AnticipationConfig.probe_radius): only a patch joined B
 
     def transforms(self) -> np.ndarray:
         """(T, 4, 4) the anticipated per-step motions."""
@@ -549,6 +567,11 @@ class Plan:
     parts: list[PartPlan]
     stop_reason: str  # "unexamined" | "no_movable_region" | "max_parts"
     scoring_calls: int  # jitted scoring calls made for this object
+
+    @property
+    def probes(self) -> int:
+        """Parts that ended as probes (one still first action)."""
+        return sum(p.probe for p in self.parts)
 
 
 @dataclass
@@ -571,14 +594,14 @@ def _planner(
     xyz, normal = xyz.astype(np.float32).copy(), normal.astype(np.float32).copy()
     memory = PartMemory(n, cfg.part_memory)
     parts: list[PartPlan] = []
-    calls = 0
+    calls = probes = 0
     stop = "max_parts"
-    for part_index in range(cfg.max_parts):
+    while len(parts) - probes < cfg.max_parts:
         if memory.unexamined_fraction < cfg.min_unexamined_fraction:
             stop = "unexamined"
             break
         memory.start_part()
-        part = PartPlan(part_index, xyz.copy())
+        part = PartPlan(len(parts), xyz.copy())
         phase, reference, last, overshoots = "forward", None, None, 0
         last_direction_index, forward_feature = 0, np.zeros(6)
         scores = None
@@ -647,6 +670,9 @@ def _planner(
             xyz, normal = new_xyz, new_normal
             scores = None
             last, last_direction_index = step, sel_dir
+            if cfg.probe_radius > 0 and len(part.steps) == 1 and still and probes < cfg.max_probes:
+                part.probe = True
+                break
             ended = end_state_reached([s.end_probability for s in part.steps if s.phase == phase], cfg, still)
             if phase == "forward":
                 forward_feature = feature
@@ -671,7 +697,12 @@ def _planner(
             stop = "no_movable_region"
             break
         part.mask = memory.part_mask
-        memory.finish_part()
+        if part.probe:
+            probes += 1
+            patch = np.linalg.norm(part.start_xyz - part.steps[0].position, axis=-1) <= cfg.probe_radius
+            memory.finish_part(within=patch)
+        else:
+            memory.finish_part()
         parts.append(part)
     return Plan(parts, stop, calls)
 
@@ -719,6 +750,11 @@ def anticipate(
     if cfg.end_state_rule == "observed" and feedback is None:
         raise ValueError(
             "end_state_rule 'observed' ends a phase on the executed action's observed motion: it needs "
+            "the feedback hook (evaluate.py --state-update observed)"
+        )
+    if cfg.probe_radius > 0 and feedback is None:
+        raise ValueError(
+            "probe_radius > 0 ends a part whose first executed action left its point still: it needs "
             "the feedback hook (evaluate.py --state-update observed)"
         )
     batch = batch or len(clouds)

@@ -133,22 +133,27 @@ class LoopConfig:
             (
                 self.anticipation.end_state_rule == "observed",
                 "AnticipationConfig.end_state_rule",
-                "ends a phase on the executed action's observed motion",
+                "'observed' ends a phase on the executed action's observed motion",
                 "end_state_rule 'token'",
             ),
             (
                 self.mask_update == "observed",
                 "LoopConfig.mask_update",
-                "refines each mask with the frame after its action",
+                "'observed' refines each mask with the frame after its action",
                 "mask_update 'predicted'",
+            ),
+            (
+                self.anticipation.probe_radius > 0,
+                "AnticipationConfig.probe_radius",
+                "a probe radius > 0 ends a part whose first executed action left its point still",
+                "probe_radius 0",
             ),
         ):
             if active and self.state_update != "observed":
                 raise InputError(
                     None,
                     element,
-                    f"'observed' {what}, which only state_update 'observed' has before the next action "
-                    "is planned",
+                    f"{what}, which only state_update 'observed' has before the next action is planned",
                     f"add --state-update observed, or use {instead}",
                 )
         if self.state_update == "observed" and self.action_anchor != "planned":
@@ -837,7 +842,11 @@ def evaluate_objects(
                 if live and live[i].error is not None:
                     raise InputError(None, prep.row["id"], live[i].error, "check the object's model file")
                 parts, actions = run_ours(prep, plan, cfg, live[i].by_part(plan) if live else None)
-                extra = {"stop_reason": plan.stop_reason, "scoring_calls": plan.scoring_calls}
+                extra = {
+                    "stop_reason": plan.stop_reason,
+                    "scoring_calls": plan.scoring_calls,
+                    "probes": plan.probes,
+                }
             elif cfg.method in BASELINES:
                 from mjx_iad.baselines import run_baseline
 

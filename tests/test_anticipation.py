@@ -39,6 +39,8 @@ SMALL = AnticipationConfig(first_points=32, later_points=16, directions=24, max_
         {"min_confidence": -0.1},
         {"movability_frame": "world"},
         {"end_state_rule": "first"},
+        {"probe_radius": -0.1},
+        {"max_probes": -1},
     ],
 )
 def test_config_refuses_bad_values(bad):
@@ -418,6 +420,52 @@ def test_planner_invariants(random_prior):
             assert not (part.mask & examined).any()
             examined |= part.mask
         assert len(plan.parts) <= cfg.max_parts
+
+
+def test_probes_end_still_first_actions(random_prior):
+    """probe_radius > 0: a part whose first executed action left its point still is a one-step probe that
+    adds only its mask's points near p to B and does not count towards max_parts; moving parts go on."""
+    cfg = dataclasses.replace(SMALL, min_movability=0.0, probe_radius=0.4, max_probes=3, max_parts=2)
+    prior = copy.copy(random_prior)
+    prior.cfg = cfg
+    cloud = _cloud(5)
+
+    def plan_with(still_actions):
+        executed = []
+
+        def feedback(i, advance):  # the actions numbered in still_actions leave their point still
+            still = len(executed) in still_actions
+            executed.append(still)
+            if still:
+                return advance.xyz, advance.normal, True, advance.mask
+            moved = advance.xyz.copy()
+            moved[advance.mask] += [0.0, 0.0, -0.05]
+            return moved, advance.normal, False, advance.mask
+
+        (plan,) = anticipation.anticipate(prior, [cloud], [5], feedback=feedback)
+        assert len(executed) == sum(len(p.steps) for p in plan.parts)
+        return plan
+
+    plan = plan_with({0, 1})
+    assert [p.probe for p in plan.parts[:2]] == [True, True] and plan.probes == 2
+    assert [len(p.steps) for p in plan.parts[:2]] == [1, 1]
+    assert len(plan.parts) - plan.probes <= cfg.max_parts and not any(p.probe for p in plan.parts[2:])
+    examined = np.zeros(N, bool)
+    for part in plan.parts:
+        for s in part.steps:
+            assert not (s.mask & examined).any()
+        if part.probe:
+            near = np.linalg.norm(part.start_xyz - part.steps[0].position, axis=-1) <= cfg.probe_radius
+            assert 0 < (part.mask & near).sum() <= part.mask.sum()
+            examined |= part.mask & near  # only the patch: the rest of the mask stays open to later parts
+        else:
+            examined |= part.mask
+    # Every action still: probes up to max_probes, then the parts run as in the paper's loop.
+    plan = plan_with(set(range(1000)))
+    assert plan.probes == cfg.max_probes and all(p.probe for p in plan.parts[: cfg.max_probes])
+    assert not any(p.probe for p in plan.parts[cfg.max_probes :])
+    with pytest.raises(ValueError, match="feedback"):
+        anticipation.anticipate(prior, [cloud], [5])
 
 
 def test_world_frame_actions():
