@@ -6,7 +6,8 @@ predicted parts are the ground-truth parts) and prints, per run folder given:
 
 - **AUROC** per split (the mean over categories and pooled over parts, as ``summary.json``), and the
   pooled AUROC over the *examined* ground-truth parts only: what the anticipation's ranking is worth
-  where it looked;
+  where it looked; and the **coverage ceiling**, the mean AUROC of a perfect scorer that sees only the
+  examined parts (anomalous +1, normal -1, never examined 0): the most this run's coverage allows;
 - **coverage**: ground-truth movable parts examined (a predicted part was mapped to them), and those
   some action held (the cup welded to them) without any predicted part being mapped there;
 - **actions**: shares that found no surface near the planned point (void), held a static body, or held
@@ -155,6 +156,12 @@ def part_rows(results: list[dict], part_map: str = "recorded") -> list[dict]:
     return rows
 
 
+def coverage_ceiling(label: np.ndarray, examined: np.ndarray) -> np.ndarray:
+    """(P,) the scores of a perfect scorer that sees only the examined parts: +1 anomalous, -1 normal,
+    0 (tied, unknown) for a part never examined. Its AUROC is the most a run with this coverage allows."""
+    return np.where(examined, np.where(label == 1, 1.0, -1.0), 0.0)
+
+
 def auroc_table(rows: list[dict], key: str = "score") -> dict:
     """Per split: mean-over-categories and pooled AUROC (percent) of ``rows[key]``, and pooled over
     examined parts."""
@@ -167,8 +174,10 @@ def auroc_table(rows: list[dict], key: str = "score") -> dict:
         score = np.array([r[key] for r in s])
         examined = np.array([r["examined"] for r in s])
         per_category = scoring.grouped_auroc(y, score, [r["category"] for r in s])
+        ceiling = scoring.grouped_auroc(y, coverage_ceiling(y, examined), [r["category"] for r in s])
         out[split] = {
             "mean": 100 * scoring.mean_auroc(per_category),
+            "coverage_ceiling": 100 * scoring.mean_auroc(ceiling),
             "pooled": 100 * scoring.auroc(y, score),
             "examined_pooled": 100 * scoring.auroc(y[examined], score[examined]),
             "parts": len(s),
@@ -324,7 +333,8 @@ def _print(run: str, r: dict) -> None:
             print(
                 f"  {name} {split}: mean {a['mean']:.1f}, pooled {a['pooled']:.1f}, examined only "
                 f"{a['examined_pooled']:.1f} ({a['examined']}/{a['parts']} examined, anomalous "
-                f"{a['anomalous_examined']}/{a['anomalous']})"
+                f"{a['anomalous_examined']}/{a['anomalous']}; a perfect score of the examined parts: mean "
+                f"{a['coverage_ceiling']:.1f})"
             )
     print(
         f"  coverage: {r['examined']}/{r['parts']} examined, {r['touched_not_examined']} held by an action "

@@ -703,6 +703,8 @@ def test_cli_help_lists_every_flag(capsys):
         "--min-movability",
         "--end-state-rule",
         "--part-memory",
+        "--probe-radius",
+        "--max-probes",
         "--part-map",
         "--action-anchor",
         "--state-update",
@@ -720,6 +722,8 @@ def test_cli_help_lists_every_flag(capsys):
         ["--min-confidence", "1"],
         ["--min-confidence", "-0.5"],
         ["--part-memory", "intersection"],
+        ["--probe-radius", "-0.1"],
+        ["--max-probes", "-1"],
     ],
 )
 def test_cli_refuses_bad_anticipation_values(args, tmp_path, capsys):
@@ -757,6 +761,10 @@ def test_observed_rules_need_the_observed_state_update():
     with pytest.raises(InputError, match="use one of predicted, observed"):
         evaluation.LoopConfig(state_update="imagined")
     evaluation.LoopConfig(state_update="observed", anticipation=observed_end)  # the valid pair
+    probes = AnticipationConfig(probe_radius=0.1)
+    with pytest.raises(InputError, match="probe radius > 0 .* state_update 'observed'"):
+        evaluation.LoopConfig(anticipation=probes)
+    evaluation.LoopConfig(state_update="observed", anticipation=probes)
 
 
 def test_loop_report_step_agreement_by_hand():
@@ -789,6 +797,30 @@ def test_loop_report_step_agreement_by_hand():
     assert st["observed_median"] == pytest.approx(0.1)
     assert st["anticipated_past_stop"] == 1.0  # 5 cm anticipated where it stayed ...
     assert st["past_stop_held"]["static"] == 1.0  # ... because the second pull held the static body
+
+
+def test_loop_report_coverage_ceiling_against_sklearn():
+    """The coverage ceiling: examined anomalous parts above every normal one, the unexamined tied in the
+    middle; its AUROC equals scikit-learn's on the same scores, and is 100 only at full coverage."""
+    from sklearn.metrics import roc_auc_score
+
+    sys.path.insert(0, str(ROOT / "bench"))
+    import loop_report
+
+    label = np.array([1, 1, 1, 0, 0, 0, 0])
+    examined = np.array([True, False, True, True, False, False, True])
+    score = loop_report.coverage_ceiling(label, examined)
+    np.testing.assert_array_equal(score, [1, 0, 1, -1, 0, 0, -1])
+    # By hand: of the 3 x 4 pairs the 2 examined anomalous parts beat all 4 normal ones (8); the unexamined
+    # anomalous one beats the 2 examined normal ones and ties the 2 unexamined (2 + 1): 11 / 12.
+    assert roc_auc_score(label, score) == pytest.approx(11 / 12)
+    assert roc_auc_score(label, loop_report.coverage_ceiling(label, np.ones(7, bool))) == 1.0
+    rows = [
+        {"split": "test_seen", "category": c, "label": int(y), "score": 0.0, "examined": bool(e)}
+        for c, y, e in zip("aaaaaaa", label, examined, strict=True)
+    ]
+    table = loop_report.auroc_table(rows)["test_seen"]
+    assert table["coverage_ceiling"] == pytest.approx(100 * 11 / 12)
 
 
 def test_observed_states_keep_a_failing_object_to_itself(two_link_model, monkeypatch):
