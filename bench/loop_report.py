@@ -156,12 +156,6 @@ def part_rows(results: list[dict], part_map: str = "recorded") -> list[dict]:
     return rows
 
 
-def coverage_ceiling(label: np.ndarray, examined: np.ndarray) -> np.ndarray:
-    """(P,) the scores of a perfect scorer that sees only the examined parts: +1 anomalous, -1 normal,
-    0 (tied, unknown) for a part never examined. Its AUROC is the most a run with this coverage allows."""
-    return np.where(examined, np.where(label == 1, 1.0, -1.0), 0.0)
-
-
 def auroc_table(rows: list[dict], key: str = "score") -> dict:
     """Per split: mean-over-categories and pooled AUROC (percent) of ``rows[key]``, and pooled over
     examined parts."""
@@ -174,7 +168,7 @@ def auroc_table(rows: list[dict], key: str = "score") -> dict:
         score = np.array([r[key] for r in s])
         examined = np.array([r["examined"] for r in s])
         per_category = scoring.grouped_auroc(y, score, [r["category"] for r in s])
-        ceiling = scoring.grouped_auroc(y, coverage_ceiling(y, examined), [r["category"] for r in s])
+        ceiling = scoring.grouped_auroc(y, scoring.coverage_ceiling(y, examined), [r["category"] for r in s])
         out[split] = {
             "mean": 100 * scoring.mean_auroc(per_category),
             "coverage_ceiling": 100 * scoring.mean_auroc(ceiling),

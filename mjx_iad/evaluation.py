@@ -1206,7 +1206,7 @@ def aggregate(results: list[dict], cfg: LoopConfig, errors: dict | None = None) 
     }
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        per_split, per_cat, pooled, relative, by_steps = {}, {}, {}, {}, {}
+        per_split, per_cat, pooled, relative, by_steps, ceiling = {}, {}, {}, {}, {}, {}
         for split in ("test_seen", "test_unseen"):
             sel = [r for r in rows if r["split"] == split]
             if not sel:
@@ -1218,6 +1218,10 @@ def aggregate(results: list[dict], cfg: LoopConfig, errors: dict | None = None) 
             pooled[split] = _percent(scoring.auroc(y, [r["score"] for r in sel]))
             rel = scoring.grouped_auroc(y, [r["score_relative"] for r in sel], [r["category"] for r in sel])
             relative[split] = _percent(scoring.mean_auroc(rel))
+            perfect = scoring.coverage_ceiling(y, [r["examined"] for r in sel])
+            ceiling[split] = _percent(
+                scoring.mean_auroc(scoring.grouped_auroc(y, perfect, [r["category"] for r in sel]))
+            )
             steps = np.array([r["score_by_steps"] for r in sel])
             by_steps[split] = [_percent(v) for v in scoring.auroc_vs_steps(y, steps)]
         y = [r["label"] for r in rows]
@@ -1244,6 +1248,8 @@ def aggregate(results: list[dict], cfg: LoopConfig, errors: dict | None = None) 
         "pooled": pooled,
         "relative_score": relative,
         "vs_steps": by_steps,
+        # The mean AUROC a perfect scorer of the examined parts would reach (scoring.coverage_ceiling).
+        "coverage_ceiling": ceiling,
     }
     actions = [a for res in results for a in res["actions"]]
     normal_actions = [
@@ -1317,6 +1323,8 @@ def table_markdown(summary: dict) -> str:
         f"| pooled over parts | {f(a['pooled'].get('test_seen'))} | {f(a['pooled'].get('test_unseen'))} |",
         f"| score relative to anticipated travel | {f(a['relative_score'].get('test_seen'))} | "
         f"{f(a['relative_score'].get('test_unseen'))} |",
+        f"| coverage ceiling: a perfect score of the examined parts, unexamined ones tied | "
+        f"{f(a.get('coverage_ceiling', {}).get('test_seen'))} | {f(a.get('coverage_ceiling', {}).get('test_unseen'))} |",
         "",
         f"ASR {f(summary['asr'])} %, PSR {f(summary['psr'])} % (normal objects); over all objects ASR "
         f"{f(summary['asr_all'])} %, PSR {f(summary['psr_all'])} %; cup detached in {f(summary['detached'])} % of "

@@ -185,6 +185,14 @@ def mean_auroc(per_group: dict) -> float:
     return float(np.mean(values)) if values else float("nan")
 
 
+def coverage_ceiling(labels: Sequence[int], examined: Sequence[bool]) -> np.ndarray:
+    """(P,) the scores of a perfect scorer that sees only the examined parts: +1 anomalous, -1 normal,
+    0 (tied, unknown) for a part never examined. Their AUROC is the most a run with this coverage allows,
+    whatever its anticipation and observation."""
+    y, seen = np.asarray(labels), np.asarray(examined, bool)
+    return np.where(seen, np.where(y == 1, 1.0, -1.0), 0.0)
+
+
 def severity_bins(
     severity: Sequence[float | None], edges: Sequence[float] = (0.0, 1 / 3, 2 / 3, 1.0)
 ) -> list:

@@ -173,7 +173,12 @@ def test_outputs_and_their_format(oracle_run):
     want = 100 * roc_auc_score([int(r["label"]) for r in rows], [float(r["score"]) for r in rows])
     assert summary["auroc"]["pooled"]["test_seen"] == pytest.approx(want, abs=0.01)
     assert summary["auroc"]["test_seen"] == summary["auroc"]["per_category"]["StorageFurniture"]
-    assert "procedural" in (oracle_run / "table.md").read_text()
+    # The coverage ceiling, by scikit-learn over the CSV rows (one category): examined parts +-1, others 0.
+    perfect = [(1 if r["label"] == "1" else -1) if int(r["steps"]) > 0 else 0 for r in rows]
+    want = 100 * roc_auc_score([int(r["label"]) for r in rows], perfect)
+    assert summary["auroc"]["coverage_ceiling"]["test_seen"] == pytest.approx(want, abs=0.01)
+    table = (oracle_run / "table.md").read_text()
+    assert "procedural" in table and "coverage ceiling" in table
     for name in ("roc.png", "auroc_vs_steps.png", "figures/pm_cab_t1.png", "objects/pm_cab.json"):
         assert (oracle_run / name).is_file(), name
     res = json.loads((oracle_run / "objects" / "pm_cab.json").read_text())
@@ -799,9 +804,10 @@ def test_loop_report_step_agreement_by_hand():
     assert st["past_stop_held"]["static"] == 1.0  # ... because the second pull held the static body
 
 
-def test_loop_report_coverage_ceiling_against_sklearn():
-    """The coverage ceiling: examined anomalous parts above every normal one, the unexamined tied in the
-    middle; its AUROC equals scikit-learn's on the same scores, and is 100 only at full coverage."""
+def test_coverage_ceiling_against_sklearn():
+    """The coverage ceiling (scoring.coverage_ceiling, as summary.json and bench/loop_report.py report
+    it): examined anomalous parts above every normal one, the unexamined tied in the middle; its AUROC
+    by hand and by scikit-learn, 100 only at full coverage."""
     from sklearn.metrics import roc_auc_score
 
     sys.path.insert(0, str(ROOT / "bench"))
@@ -809,12 +815,14 @@ def test_loop_report_coverage_ceiling_against_sklearn():
 
     label = np.array([1, 1, 1, 0, 0, 0, 0])
     examined = np.array([True, False, True, True, False, False, True])
-    score = loop_report.coverage_ceiling(label, examined)
+    from mjx_iad import scoring
+
+    score = scoring.coverage_ceiling(label, examined)
     np.testing.assert_array_equal(score, [1, 0, 1, -1, 0, 0, -1])
     # By hand: of the 3 x 4 pairs the 2 examined anomalous parts beat all 4 normal ones (8); the unexamined
     # anomalous one beats the 2 examined normal ones and ties the 2 unexamined (2 + 1): 11 / 12.
     assert roc_auc_score(label, score) == pytest.approx(11 / 12)
-    assert roc_auc_score(label, loop_report.coverage_ceiling(label, np.ones(7, bool))) == 1.0
+    assert roc_auc_score(label, scoring.coverage_ceiling(label, np.ones(7, bool))) == 1.0
     rows = [
         {"split": "test_seen", "category": c, "label": int(y), "score": 0.0, "examined": bool(e)}
         for c, y, e in zip("aaaaaaa", label, examined, strict=True)
