@@ -70,12 +70,8 @@ def _parser() -> argparse.ArgumentParser:
     return ap
 
 
-def measure(bundle, batch, min_movability: float) -> dict:
-    """The movability statistics of one loaded bundle on one engine batch (numpy floats)."""
-    import numpy as np
-    from sklearn.metrics import roc_auc_score
-
-    from mjx_iad.anticipation import movability
+def predict(bundle, batch):
+    """One bundle's predictions on one engine batch: (motion, mask logits (B, K, N))."""
     from mjx_iad.model.motion_prior import MotionPrior
 
     model, params = bundle.model, bundle.params
@@ -91,6 +87,17 @@ def measure(bundle, batch, min_movability: float) -> dict:
         method=MotionPrior.motion,
     )
     logits = model.apply({"params": params}, features, batch.cloud_index, method=MotionPrior.mask)
+    return motion, logits
+
+
+def measure(motion, logits, batch, min_movability: float) -> dict:
+    """The movability statistics of one bundle's predictions (:func:`predict`) on one engine batch
+    (numpy floats)."""
+    import numpy as np
+    from sklearn.metrics import roc_auc_score
+
+    from mjx_iad.anticipation import movability
+
     predicted_mask = np.asarray(logits > 0)  # (B, K, N)
     valid = np.asarray(batch.valid)  # (B, K)
     omega = np.asarray(movability(motion.rotation, motion.local_translation, motion.transform))[valid]
@@ -139,43 +146,29 @@ def measure(bundle, batch, min_movability: float) -> dict:
     }
 
 
-def per_category(bundle, batch, categories: list[str], extents) -> dict:
-    """Per category (library order ``categories``): the moving actions' statistics (numpy floats).
+def per_category(motion, batch, categories: list[str], extents) -> dict:
+    """Per category (library order ``categories``): the moving actions' statistics of one bundle's
+    predicted ``motion`` (:func:`predict`) on one engine batch (numpy floats).
 
     ``extents`` (O,) is each library object's largest bounding-box side in metres.
     """
     import numpy as np
 
-    from mjx_iad.model.motion_prior import MotionPrior
-
-    model, params = bundle.model, bundle.params
-    features = model.apply(
-        {"params": params}, batch.cloud.xyz, batch.cloud.features, train=False, method=MotionPrior.encode
-    )
-    motion = model.apply(
-        {"params": params},
-        features,
-        batch.cloud_index,
-        batch.position,
-        batch.direction,
-        method=MotionPrior.motion,
-    )
     obj = np.broadcast_to(np.asarray(batch.object)[:, None], batch.valid.shape)  # (B, K)
-    moving = np.asarray(batch.valid) & np.asarray(batch.success)
+    valid, success = np.asarray(batch.valid), np.asarray(batch.success)
     t_pred = np.asarray(motion.local_translation)  # (B, K, 3) metres
     t_true = np.asarray(batch.local_translation)
     out = {}
     for name in sorted(set(categories)):
         objects = [i for i, c in enumerate(categories) if c == name]
-        sel = moving & np.isin(obj, objects)
+        mine = valid & np.isin(obj, objects)
+        sel = mine & success
         if not sel.any():
             continue
         tp, tt = t_pred[sel], t_true[sel]
         out[name] = {
             "moving_actions": int(sel.sum()),
-            "success_rate": float(
-                np.asarray(batch.success)[np.asarray(batch.valid) & np.isin(obj, objects)].mean()
-            ),
+            "success_rate": float(success[mine].mean()),
             "step_error_ratio_moving": float(
                 np.median(np.linalg.norm(tp - tt, axis=-1) / np.maximum(np.linalg.norm(tt, axis=-1), 1e-9))
             ),
@@ -262,11 +255,12 @@ def main(argv: list[str] | None = None) -> int:
                     batches[n] = engine.generate(
                         jax.random.PRNGKey(args.seed), lib, args.states, args.actions
                     )
-                r = measure(bundle, batches[n], floor)
+                motion, logits = predict(bundle, batches[n])
+                r = measure(motion, logits, batches[n], floor)
                 results.setdefault(path, {})[which] = r
                 if args.per_category:
                     names = [Path(f).name.rsplit("_", 1)[0] for f in folders]
-                    r["per_category"] = per_category(bundle, batches[n], names, extents)
+                    r["per_category"] = per_category(motion, batches[n], names, extents)
                     for name, c in r["per_category"].items():
                         print(
                             f"  {name:16s} extent {c['object_extent_m']:.2f} m, {c['moving_actions']:4d} "

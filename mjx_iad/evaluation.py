@@ -1324,7 +1324,7 @@ def table_markdown(summary: dict) -> str:
         f"| score relative to anticipated travel | {f(a['relative_score'].get('test_seen'))} | "
         f"{f(a['relative_score'].get('test_unseen'))} |",
         f"| coverage ceiling: a perfect score of the examined parts, unexamined ones tied | "
-        f"{f(a.get('coverage_ceiling', {}).get('test_seen'))} | {f(a.get('coverage_ceiling', {}).get('test_unseen'))} |",
+        f"{f(a['coverage_ceiling'].get('test_seen'))} | {f(a['coverage_ceiling'].get('test_unseen'))} |",
         "",
         f"ASR {f(summary['asr'])} %, PSR {f(summary['psr'])} % (normal objects); over all objects ASR "
         f"{f(summary['asr_all'])} %, PSR {f(summary['psr_all'])} %; cup detached in {f(summary['detached'])} % of "
