@@ -128,6 +128,15 @@ def build_parser() -> argparse.ArgumentParser:
         "1 / (1 + w) instead of the still median (mjx_iad.model.losses)",
     )
     ap.add_argument(
+        "--mix-fraction",
+        type=float,
+        default=None,
+        help="share of training states whose cloud keeps half its points and takes the other half "
+        "from another object, overlapping it in the image (out-of-context mixing, Mix3D; default 0): "
+        "the prior must then read an action's motion from p's neighbourhood, not from the whole "
+        "object's shape (mjx_iad.training.mix_objects); motion_prior only",
+    )
+    ap.add_argument(
         "--init",
         default=None,
         help="motion-prior bundle (e.g. assets/checkpoints/motion_prior) whose parameters start the run "
@@ -247,6 +256,18 @@ def main(argv: list[str] | None = None) -> int:
             )
             return 2
         cfg = dataclasses.replace(cfg, loss=dataclasses.replace(cfg.loss, moving_weight=args.moving_weight))
+    if args.mix_fraction is not None:
+        if args.resume or args.model != "motion_prior":
+            print("train: error: --mix-fraction is for new motion_prior runs", file=sys.stderr)
+            return 2
+        if not 0.0 <= args.mix_fraction <= 1.0:
+            print(
+                f"train: error: --mix-fraction must be in [0, 1] (got {args.mix_fraction})", file=sys.stderr
+            )
+            return 2
+        cfg = dataclasses.replace(
+            cfg, augment=dataclasses.replace(cfg.augment, mix_fraction=args.mix_fraction)
+        )
     cfg = dataclasses.replace(cfg, time_budget_s=args.time_budget)  # per invocation, never inherited
     if args.time_budget is not None and args.time_budget <= 0:
         print(f"train: error: --time-budget must be positive (got {args.time_budget})", file=sys.stderr)

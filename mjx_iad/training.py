@@ -64,6 +64,11 @@ class AugmentConfig:
     drop_fraction: float = (
         0.15  # points replaced by copies of other points (static shapes; never action points)
     )
+    # Out-of-context mixing (the motion prior only; :func:`mix_objects`): the share of states whose
+    # cloud keeps half its points and takes the other half from another state's object, shifted in
+    # the image plane by up to ``mix_shift`` metres. 0 (the default): every cloud shows one object.
+    mix_fraction: float = 0.0
+    mix_shift: float = 0.5  # metres, camera x and y
 
 
 @dataclass(frozen=True)
@@ -295,6 +300,41 @@ def augment(key: jax.Array, xyz, features, cloud_index, cfg: AugmentConfig):
     return xyz, jnp.concatenate([rgb, normal], axis=-1), index
 
 
+def mix_objects(key: jax.Array, xyz, features, cloud_index, fraction: float, shift: float):
+    """Out-of-context copies of a batch of clouds (Mix3D, Nekrasov et al. 2021, for single objects).
+
+    A share ``fraction`` of the states keep a random half of their points (the action points always)
+    and fill the other slots with points of the previous state in the batch (another object, most
+    often), translated so that its centroid lies at this cloud's centroid plus a uniform shift of up
+    to ``shift`` metres along camera x and y (depth unchanged). The two objects then overlap in the
+    image, and the whole-object shape no longer tells which motion an action gives: what p's
+    neighbourhood shows must. Why: with 11 training categories the prior otherwise learns the motion
+    of each category's silhouette and anticipates almost none on the test categories (per-category
+    one-step error 0.84-1.30 there; docs/evaluation.md, twelfth session). Actions, motions and the
+    own points are unchanged, so the labels stay exact; the foreign points never move with p.
+
+    xyz (B, N, 3) camera frame, features (B, N, 6), cloud_index (B, K). Returns xyz, features and
+    ``own`` (B, N) bool: the slots that still hold the state's own point (slot i: point i).
+    """
+    b, n, _ = xyz.shape
+    k_mix, k_keep, k_pick, k_shift = jax.random.split(key, 4)
+    is_action = jnp.zeros((b, n), bool).at[jnp.arange(b)[:, None], cloud_index].set(True)
+    mixed = jax.random.uniform(k_mix, (b, 1)) < fraction  # (B, 1)
+    own = ~mixed | is_action | (jax.random.uniform(k_keep, (b, n)) < 0.5)  # (B, N)
+    partner = jnp.roll(jnp.arange(b), 1)
+    pick = jax.vmap(lambda kk: jax.random.permutation(kk, n))(jax.random.split(k_pick, b))  # (B, N)
+    foreign_xyz = jnp.take_along_axis(xyz[partner], pick[..., None], axis=1)  # (B, N, 3)
+    foreign_features = jnp.take_along_axis(features[partner], pick[..., None], axis=1)
+    offset = jnp.concatenate(
+        [jax.random.uniform(k_shift, (b, 1, 2), minval=-shift, maxval=shift), jnp.zeros((b, 1, 1))], -1
+    )
+    foreign_xyz = foreign_xyz - xyz[partner].mean(axis=1, keepdims=True) + xyz.mean(axis=1, keepdims=True)
+    foreign_xyz = foreign_xyz + offset
+    xyz = jnp.where(own[..., None], xyz, foreign_xyz)
+    features = jnp.where(own[..., None], features, foreign_features)
+    return xyz, features, own
+
+
 @struct.dataclass
 class Targets:
     """The labels the loss reads (camera frame), after augmentation."""
@@ -316,6 +356,12 @@ def prepare(key: jax.Array, batch, cfg: TrainConfig, train: bool = True):
     xyz, features, ci = batch.cloud.xyz, batch.cloud.features, batch.cloud_index
     mask, position = batch.mask, batch.position
     if train:
+        if cfg.augment.mix_fraction > 0:  # (the key is split only then: runs without it are unchanged)
+            k_mix, key = jax.random.split(key)
+            xyz, features, own = mix_objects(
+                k_mix, xyz, features, ci, cfg.augment.mix_fraction, cfg.augment.mix_shift
+            )
+            mask = mask & own[:, None, :]  # another object's points never move with p
         xyz_new, features, index = augment(key, xyz, features, ci, cfg.augment)
         shift = jnp.take_along_axis(xyz_new, ci[..., None], axis=1) - jnp.take_along_axis(
             xyz, ci[..., None], axis=1
@@ -742,6 +788,16 @@ def train(cfg: TrainConfig, resume: bool = False, log=print, progress: bool = Tr
             f"the joint motion head moves p by action_distance = {heads_cfg.action_distance} m but the "
             f"engine's actions are {engine.cfg.suction.distance} m long; set HeadConfig.action_distance "
             "to SuctionConfig.distance"
+        )
+    if not 0.0 <= cfg.augment.mix_fraction <= 1.0 or cfg.augment.mix_shift < 0:
+        raise TrainingError(
+            f"mix_fraction must lie in [0, 1] and mix_shift be >= 0 (got {cfg.augment.mix_fraction}, "
+            f"{cfg.augment.mix_shift} m)"
+        )
+    if cfg.augment.mix_fraction > 0 and cfg.task != "motion_prior":
+        raise TrainingError(
+            f"mix_fraction is the motion prior's augmentation (its mask labels know the foreign points); "
+            f"the {cfg.task} network does not read it: leave --mix-fraction at 0"
         )
     save_config(cfg, engine, out)
     lib_cfg = LibraryConfig(num_points=cfg.surface_points, seed=cfg.seed)

@@ -130,6 +130,79 @@ def test_augmentation_keeps_action_points_and_labels_consistent(cabinet_batch):
     np.testing.assert_allclose(rebuilt, t[..., :3, 3], atol=1e-5)
 
 
+def test_mixing_keeps_own_points_actions_and_labels_and_overlays_another_object(cabinet_batch):
+    """Out-of-context mixing: a mixed state keeps its action points and about half its own points in
+    their slots; the other slots hold the previous state's points, moved by its centroid offset plus a
+    shift within mix_shift along camera x and y; those never move with p (mask labels False)."""
+    batch = jax.tree_util.tree_map(jnp.asarray, cabinet_batch)
+    # Make the states' clouds distinguishable: state b is the cabinet pushed b metres along x.
+    xyz = batch.cloud.xyz + jnp.arange(B, dtype=jnp.float32)[:, None, None] * jnp.array([1.0, 0.0, 0.0])
+    xyz_m, feats_m, own = training.mix_objects(
+        jax.random.PRNGKey(5), xyz, batch.cloud.features, batch.cloud_index, 1.0, 0.3
+    )
+    xyz, xyz_m, own, ci = map(np.asarray, (xyz, xyz_m, own, batch.cloud_index))
+    for b in range(B):
+        assert own[b, ci[b]].all()
+        np.testing.assert_array_equal(xyz_m[b][own[b]], xyz[b][own[b]])
+        assert 0.3 < own[b].mean() < 0.7
+        partner = xyz[(b - 1) % B]
+        foreign = xyz_m[b][~own[b]] - (xyz[b].mean(0) - partner.mean(0))  # (F, 3) partner points + shift
+        # the shift is one vector: find the candidate (from the first foreign point) that maps every
+        # foreign point onto a partner point
+        candidates = foreign[0] - partner  # (N, 3)
+        fits = [
+            c
+            for c in candidates
+            if abs(c[2]) < 1e-5
+            and np.all(np.abs(c[:2]) <= 0.3 + 1e-5)
+            and np.linalg.norm((foreign - c)[:, None] - partner[None], axis=-1).min(axis=1).max() < 1e-5
+        ]
+        assert fits, "the foreign points are the partner's, under one shift within mix_shift in x, y"
+    # prepare(): mixed-in points are never in the mask; fraction 0 leaves the batch as it was
+    cfg = training.TrainConfig(
+        augment=training.AugmentConfig(0.0, 0.0, 0.0, 0.0, mix_fraction=1.0, mix_shift=0.3)
+    )
+    (xyz_p, _, ci_p, _, _), targets = training.prepare(jax.random.PRNGKey(6), batch, cfg, train=True)
+    src = np.asarray(batch.cloud.xyz)
+    for b in range(B):
+        own_b = np.linalg.norm(np.asarray(xyz_p)[b] - src[b], axis=-1) < 1e-6
+        assert not np.asarray(targets.mask)[b][:, ~own_b].any()
+        np.testing.assert_array_equal(
+            np.asarray(targets.mask)[b][:, own_b], np.asarray(batch.mask)[b][:, own_b]
+        )
+    plain = training.TrainConfig(augment=training.AugmentConfig(0.0, 0.0, 0.0, 0.0))
+    (xyz_0, *_), targets_0 = training.prepare(jax.random.PRNGKey(6), batch, plain, train=True)
+    np.testing.assert_array_equal(np.asarray(xyz_0), src)
+    np.testing.assert_array_equal(np.asarray(targets_0.mask), np.asarray(batch.mask))
+
+
+def test_mix_fraction_flag_and_refusals(tmp_path, monkeypatch):
+    import train as train_cli
+
+    seen = {}
+
+    def fake_train(cfg, resume=False, progress=True):
+        seen["cfg"] = cfg
+        raise training.TrainingError("stopped by the test")
+
+    monkeypatch.setattr(training, "train", fake_train)
+    assert train_cli.main(["--mix-fraction", "0.5", "--preset", "cpu", "--out", str(tmp_path / "a")]) == 1
+    assert seen["cfg"].augment.mix_fraction == 0.5
+    assert training.TrainConfig.from_dict(seen["cfg"].to_dict()).augment.mix_fraction == 0.5
+    assert train_cli.main(["--mix-fraction", "1.5", "--preset", "cpu", "--out", str(tmp_path / "b")]) == 2
+    assert train_cli.main(["--mix-fraction", "0.5", "--resume", "--out", str(tmp_path / "c")]) == 2
+    assert (
+        train_cli.main(["--mix-fraction", "0.5", "--model", "where2act", "--out", str(tmp_path / "d")]) == 2
+    )
+    monkeypatch.undo()
+    cfg = dataclasses.replace(
+        training.preset("cpu", task="classifier", out=str(tmp_path / "e")),
+        augment=training.AugmentConfig(mix_fraction=0.5),
+    )
+    with pytest.raises(training.TrainingError, match="mix-fraction"):
+        training.train(cfg, progress=False)
+
+
 def _losses(run_dir):
     return {int(r["step"]): float(r["loss"]) for r in csv.DictReader((run_dir / "metrics.csv").open())}
 
