@@ -21,6 +21,7 @@ Multi-host: run the same command on every host after setting JAX's coordinator v
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 
 
@@ -135,6 +136,16 @@ def build_parser() -> argparse.ArgumentParser:
         "from another object, overlapping it in the image (out-of-context mixing, Mix3D; default 0): "
         "the prior must then read an action's motion from p's neighbourhood, not from the whole "
         "object's shape (mjx_iad.training.mix_objects); motion_prior only",
+    )
+    ap.add_argument(
+        "--roll",
+        type=float,
+        default=None,
+        metavar="RADIANS",
+        help="turn each training state about the camera's optical axis by an angle uniform in "
+        "[-RADIANS, RADIANS] (cloud, actions and motions alike; default 0): doors hinged about the "
+        "camera's vertical then also appear hinged about other in-plane axes "
+        "(mjx_iad.training.roll_about_optical_axis); motion_prior only",
     )
     ap.add_argument(
         "--init",
@@ -268,6 +279,14 @@ def main(argv: list[str] | None = None) -> int:
         cfg = dataclasses.replace(
             cfg, augment=dataclasses.replace(cfg.augment, mix_fraction=args.mix_fraction)
         )
+    if args.roll is not None:
+        if args.resume or args.model != "motion_prior":
+            print("train: error: --roll is for new motion_prior runs", file=sys.stderr)
+            return 2
+        if not 0.0 <= args.roll <= math.pi:
+            print(f"train: error: --roll must be in [0, pi] radians (got {args.roll})", file=sys.stderr)
+            return 2
+        cfg = dataclasses.replace(cfg, augment=dataclasses.replace(cfg.augment, roll=args.roll))
     cfg = dataclasses.replace(cfg, time_budget_s=args.time_budget)  # per invocation, never inherited
     if args.time_budget is not None and args.time_budget <= 0:
         print(f"train: error: --time-budget must be positive (got {args.time_budget})", file=sys.stderr)

@@ -69,6 +69,10 @@ class AugmentConfig:
     # the image plane by up to ``mix_shift`` metres. 0 (the default): every cloud shows one object.
     mix_fraction: float = 0.0
     mix_shift: float = 0.5  # metres, camera x and y
+    # In-plane rotation (the motion prior only; :func:`roll_about_optical_axis`): each state's cloud,
+    # actions and motions turned about the camera's optical axis by an angle uniform in [-roll, roll]
+    # radians. 0 (the default): the camera's up stays the world's.
+    roll: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -335,6 +339,34 @@ def mix_objects(key: jax.Array, xyz, features, cloud_index, fraction: float, shi
     return xyz, features, own
 
 
+def roll_about_optical_axis(key: jax.Array, xyz, features, position, direction, motion, max_angle: float):
+    """Turn each state about the camera's optical axis (z, through the camera centre) by an angle
+    uniform in [-max_angle, max_angle] radians: an in-plane rotation of the image.
+
+    A rigid change of frame, so the labels stay exact: points, normals, p and u turn by R, and the
+    camera-frame motion T becomes R T R^T (whose local form at R p is then R R_L R^T, R t_L). Gravity
+    turns with it, which the engine's outcomes (a lid falling shut) do not: keep the angle moderate.
+    Why: the training categories hinge most doors about the camera's vertical, the test ones
+    (dishwasher, oven, box, safe) also about its horizontal; a rolled training cloud shows a door
+    hinged about every in-plane axis.
+
+    xyz (B, N, 3), features (B, N, 6) RGB + normals, position (B, K, 3), direction (B, K, 3), motion
+    (B, K, 4, 4), camera frame (OpenCV). Returns the same, turned.
+    """
+    b = xyz.shape[0]
+    angle = jax.random.uniform(key, (b,), minval=-max_angle, maxval=max_angle)
+    c, s = jnp.cos(angle), jnp.sin(angle)
+    zero, one = jnp.zeros_like(c), jnp.ones_like(c)
+    rot = jnp.stack(
+        [jnp.stack([c, -s, zero], -1), jnp.stack([s, c, zero], -1), jnp.stack([zero, zero, one], -1)], -2
+    )  # (B, 3, 3)
+    turn = lambda v: jnp.einsum("bij,b...j->b...i", rot, v)  # noqa: E731
+    features = jnp.concatenate([features[..., :3], turn(features[..., 3:])], axis=-1)
+    rot4 = jnp.zeros((b, 4, 4)).at[:, :3, :3].set(rot).at[:, 3, 3].set(1.0)
+    motion = jnp.einsum("bij,bkjl,bml->bkim", rot4, motion, rot4)  # R T R^T
+    return turn(xyz), features, turn(position), turn(direction), motion
+
+
 @struct.dataclass
 class Targets:
     """The labels the loss reads (camera frame), after augmentation."""
@@ -369,10 +401,15 @@ def prepare(key: jax.Array, batch, cfg: TrainConfig, train: bool = True):
         position = position + shift
         mask = jnp.take_along_axis(mask, index[:, None, :], axis=2)
         xyz = xyz_new
-    rot = batch.motion[..., :3, :3]
-    t_local = batch.motion[..., :3, 3] - jnp.einsum("bkij,bkj->bki", jnp.eye(3) - rot, position)
-    targets = Targets(batch.motion, rot, t_local, mask, batch.end_state, batch.success)
-    return (xyz, features, ci, position, batch.direction), targets
+    direction, motion = batch.direction, batch.motion
+    if train and cfg.augment.roll > 0:  # (the key is folded in only then: runs without it are unchanged)
+        xyz, features, position, direction, motion = roll_about_optical_axis(
+            jax.random.fold_in(key, 7), xyz, features, position, direction, motion, cfg.augment.roll
+        )
+    rot = motion[..., :3, :3]
+    t_local = motion[..., :3, 3] - jnp.einsum("bkij,bkj->bki", jnp.eye(3) - rot, position)
+    targets = Targets(motion, rot, t_local, mask, batch.end_state, batch.success)
+    return (xyz, features, ci, position, direction), targets
 
 
 def make_train_step(model, tx: optax.GradientTransformation, cfg: TrainConfig) -> Callable:
@@ -794,10 +831,12 @@ def train(cfg: TrainConfig, resume: bool = False, log=print, progress: bool = Tr
             f"mix_fraction must lie in [0, 1] and mix_shift be >= 0 (got {cfg.augment.mix_fraction}, "
             f"{cfg.augment.mix_shift} m)"
         )
-    if cfg.augment.mix_fraction > 0 and cfg.task != "motion_prior":
+    if cfg.augment.roll < 0:
+        raise TrainingError(f"roll must be >= 0 radians (got {cfg.augment.roll})")
+    if (cfg.augment.mix_fraction > 0 or cfg.augment.roll > 0) and cfg.task != "motion_prior":
         raise TrainingError(
-            f"mix_fraction is the motion prior's augmentation (its mask labels know the foreign points); "
-            f"the {cfg.task} network does not read it: leave --mix-fraction at 0"
+            f"mix_fraction and roll are the motion prior's augmentations (its labels follow them); "
+            f"the {cfg.task} network does not read them: leave --mix-fraction and --roll at 0"
         )
     save_config(cfg, engine, out)
     lib_cfg = LibraryConfig(num_points=cfg.surface_points, seed=cfg.seed)

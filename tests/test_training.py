@@ -176,6 +176,38 @@ def test_mixing_keeps_own_points_actions_and_labels_and_overlays_another_object(
     np.testing.assert_array_equal(np.asarray(targets_0.mask), np.asarray(batch.mask))
 
 
+def test_roll_turns_cloud_actions_and_labels_alike(cabinet_batch):
+    """The in-plane roll is one rotation R about the optical axis per state: points, normals, p and u
+    turn by R, and the labels follow as a change of frame predicts: R_L -> R R_L R^T, t_L -> R t_L
+    (scipy builds R from the angle recovered off one point)."""
+    from scipy.spatial.transform import Rotation
+
+    batch = jax.tree_util.tree_map(jnp.asarray, cabinet_batch)
+    plain = training.TrainConfig(augment=training.AugmentConfig(0.0, 0.0, 0.0, 0.0))
+    rolled = training.TrainConfig(augment=training.AugmentConfig(0.0, 0.0, 0.0, 0.0, roll=1.2))
+    (xyz0, f0, _, p0, u0), t0 = training.prepare(jax.random.PRNGKey(8), batch, plain, train=True)
+    (xyz1, f1, _, p1, u1), t1 = training.prepare(jax.random.PRNGKey(8), batch, rolled, train=True)
+    xyz0, xyz1 = np.asarray(xyz0), np.asarray(xyz1)
+    angles = []
+    for b in range(B):
+        angle = np.arctan2(xyz1[b, 0, 1], xyz1[b, 0, 0]) - np.arctan2(xyz0[b, 0, 1], xyz0[b, 0, 0])
+        r = Rotation.from_euler("z", angle).as_matrix()
+        angles.append((angle + np.pi) % (2 * np.pi) - np.pi)
+        np.testing.assert_allclose(xyz1[b], xyz0[b] @ r.T, atol=1e-5)
+        np.testing.assert_allclose(np.asarray(f1)[b, :, 3:], np.asarray(f0)[b, :, 3:] @ r.T, atol=1e-5)
+        np.testing.assert_array_equal(np.asarray(f1)[b, :, :3], np.asarray(f0)[b, :, :3])
+        np.testing.assert_allclose(np.asarray(p1)[b], np.asarray(p0)[b] @ r.T, atol=1e-5)
+        np.testing.assert_allclose(np.asarray(u1)[b], np.asarray(u0)[b] @ r.T, atol=1e-5)
+        np.testing.assert_allclose(
+            np.asarray(t1.local_rotation)[b], r @ np.asarray(t0.local_rotation)[b] @ r.T, atol=1e-5
+        )
+        np.testing.assert_allclose(
+            np.asarray(t1.local_translation)[b], np.asarray(t0.local_translation)[b] @ r.T, atol=1e-5
+        )
+        np.testing.assert_array_equal(np.asarray(t1.mask)[b], np.asarray(t0.mask)[b])
+    assert np.all(np.abs(angles) <= 1.2 + 1e-5) and np.ptp(angles) > 1e-3, angles
+
+
 def test_mix_fraction_flag_and_refusals(tmp_path, monkeypatch):
     import train as train_cli
 
@@ -194,6 +226,10 @@ def test_mix_fraction_flag_and_refusals(tmp_path, monkeypatch):
     assert (
         train_cli.main(["--mix-fraction", "0.5", "--model", "where2act", "--out", str(tmp_path / "d")]) == 2
     )
+    assert train_cli.main(["--roll", "0.5", "--preset", "cpu", "--out", str(tmp_path / "g")]) == 1
+    assert seen["cfg"].augment.roll == 0.5
+    assert train_cli.main(["--roll", "4", "--preset", "cpu", "--out", str(tmp_path / "h")]) == 2
+    assert train_cli.main(["--roll", "0.5", "--model", "classifier", "--out", str(tmp_path / "i")]) == 2
     monkeypatch.undo()
     cfg = dataclasses.replace(
         training.preset("cpu", task="classifier", out=str(tmp_path / "e")),
