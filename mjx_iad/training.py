@@ -314,8 +314,9 @@ def mix_objects(key: jax.Array, xyz, features, cloud_index, fraction: float, shi
     image, and the whole-object shape no longer tells which motion an action gives: what p's
     neighbourhood shows must. Why: with 11 training categories the prior otherwise learns the motion
     of each category's silhouette and anticipates almost none on the test categories (per-category
-    one-step error 0.84-1.30 there; docs/evaluation.md, twelfth session). Actions, motions and the
+    one-step error 0.84-1.30 there; docs/evaluation.md, eleventh session). Actions, motions and the
     own points are unchanged, so the labels stay exact; the foreign points never move with p.
+    Measured at fraction 0.5 (twelfth session): a lower direction error, no better movability.
 
     xyz (B, N, 3) camera frame, features (B, N, 6), cloud_index (B, K). Returns xyz, features and
     ``own`` (B, N) bool: the slots that still hold the state's own point (slot i: point i).
@@ -346,9 +347,10 @@ def roll_about_optical_axis(key: jax.Array, xyz, features, position, direction, 
     A rigid change of frame, so the labels stay exact: points, normals, p and u turn by R, and the
     camera-frame motion T becomes R T R^T (whose local form at R p is then R R_L R^T, R t_L). Gravity
     turns with it, which the engine's outcomes (a lid falling shut) do not: keep the angle moderate.
-    Why: the training categories hinge most doors about the camera's vertical, the test ones
-    (dishwasher, oven, box, safe) also about its horizontal; a rolled training cloud shows a door
-    hinged about every in-plane axis.
+    Why: the training categories hinge most doors about the camera's vertical, some test ones
+    (dishwasher, oven, box) about its horizontal; a rolled training cloud shows a door hinged about
+    every in-plane axis. Measured at 1.57 rad (twelfth session, a CPU fine-tune): worse on both
+    category sets, so the camera's up is a cue the prior uses.
 
     xyz (B, N, 3), features (B, N, 6) RGB + normals, position (B, K, 3), direction (B, K, 3), motion
     (B, K, 4, 4), camera frame (OpenCV). Returns the same, turned.
