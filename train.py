@@ -21,7 +21,6 @@ Multi-host: run the same command on every host after setting JAX's coordinator v
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 
 
@@ -267,26 +266,18 @@ def main(argv: list[str] | None = None) -> int:
             )
             return 2
         cfg = dataclasses.replace(cfg, loss=dataclasses.replace(cfg.loss, moving_weight=args.moving_weight))
-    if args.mix_fraction is not None:
-        if args.resume or args.model != "motion_prior":
-            print("train: error: --mix-fraction is for new motion_prior runs", file=sys.stderr)
-            return 2
-        if not 0.0 <= args.mix_fraction <= 1.0:
-            print(
-                f"train: error: --mix-fraction must be in [0, 1] (got {args.mix_fraction})", file=sys.stderr
-            )
-            return 2
-        cfg = dataclasses.replace(
-            cfg, augment=dataclasses.replace(cfg.augment, mix_fraction=args.mix_fraction)
-        )
-    if args.roll is not None:
-        if args.resume or args.model != "motion_prior":
-            print("train: error: --roll is for new motion_prior runs", file=sys.stderr)
-            return 2
-        if not 0.0 <= args.roll <= math.pi:
-            print(f"train: error: --roll must be in [0, pi] radians (got {args.roll})", file=sys.stderr)
-            return 2
-        cfg = dataclasses.replace(cfg, augment=dataclasses.replace(cfg.augment, roll=args.roll))
+    for flag, field in (("--mix-fraction", "mix_fraction"), ("--roll", "roll")):
+        value = getattr(args, field)
+        if value is not None:
+            if args.resume:
+                print(f"train: error: {flag} is for new motion_prior runs", file=sys.stderr)
+                return 2
+            cfg = dataclasses.replace(cfg, augment=dataclasses.replace(cfg.augment, **{field: value}))
+    try:  # before any work; train() checks the same
+        training.check_augment(cfg)
+    except training.TrainingError as e:
+        print(f"train: error: {e}", file=sys.stderr)
+        return 2
     cfg = dataclasses.replace(cfg, time_budget_s=args.time_budget)  # per invocation, never inherited
     if args.time_budget is not None and args.time_budget <= 0:
         print(f"train: error: --time-budget must be positive (got {args.time_budget})", file=sys.stderr)

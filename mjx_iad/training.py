@@ -328,12 +328,13 @@ def mix_objects(key: jax.Array, xyz, features, cloud_index, fraction: float, shi
     own = ~mixed | is_action | (jax.random.uniform(k_keep, (b, n)) < 0.5)  # (B, N)
     partner = jnp.roll(jnp.arange(b), 1)
     pick = jax.vmap(lambda kk: jax.random.permutation(kk, n))(jax.random.split(k_pick, b))  # (B, N)
-    foreign_xyz = jnp.take_along_axis(xyz[partner], pick[..., None], axis=1)  # (B, N, 3)
+    partner_xyz = xyz[partner]  # (B, N, 3)
+    foreign_xyz = jnp.take_along_axis(partner_xyz, pick[..., None], axis=1)  # (B, N, 3)
     foreign_features = jnp.take_along_axis(features[partner], pick[..., None], axis=1)
     offset = jnp.concatenate(
         [jax.random.uniform(k_shift, (b, 1, 2), minval=-shift, maxval=shift), jnp.zeros((b, 1, 1))], -1
     )
-    foreign_xyz = foreign_xyz - xyz[partner].mean(axis=1, keepdims=True) + xyz.mean(axis=1, keepdims=True)
+    foreign_xyz = foreign_xyz - partner_xyz.mean(axis=1, keepdims=True) + xyz.mean(axis=1, keepdims=True)
     foreign_xyz = foreign_xyz + offset
     xyz = jnp.where(own[..., None], xyz, foreign_xyz)
     features = jnp.where(own[..., None], features, foreign_features)
@@ -367,6 +368,24 @@ def roll_about_optical_axis(key: jax.Array, xyz, features, position, direction, 
     rot4 = jnp.zeros((b, 4, 4)).at[:, :3, :3].set(rot).at[:, 3, 3].set(1.0)
     motion = jnp.einsum("bij,bkjl,bml->bkim", rot4, motion, rot4)  # R T R^T
     return turn(xyz), features, turn(position), turn(direction), motion
+
+
+def check_augment(cfg: TrainConfig) -> None:
+    """Raise a :class:`TrainingError` naming the flag where ``cfg.augment``'s motion-prior
+    augmentations are out of range (mix_fraction in [0, 1], mix_shift >= 0, roll in [0, pi]) or set
+    for another network, which does not read them."""
+    a = cfg.augment
+    if not 0.0 <= a.mix_fraction <= 1.0 or a.mix_shift < 0:
+        raise TrainingError(
+            f"--mix-fraction must be in [0, 1] and mix_shift >= 0 (got {a.mix_fraction}, {a.mix_shift} m)"
+        )
+    if not 0.0 <= a.roll <= math.pi:
+        raise TrainingError(f"--roll must be in [0, pi] radians (got {a.roll})")
+    if (a.mix_fraction > 0 or a.roll > 0) and cfg.task != "motion_prior":
+        raise TrainingError(
+            f"mix_fraction and roll are the motion prior's augmentations (its labels follow them); "
+            f"the {cfg.task} network does not read them: leave --mix-fraction and --roll at 0"
+        )
 
 
 @struct.dataclass
@@ -828,18 +847,7 @@ def train(cfg: TrainConfig, resume: bool = False, log=print, progress: bool = Tr
             f"engine's actions are {engine.cfg.suction.distance} m long; set HeadConfig.action_distance "
             "to SuctionConfig.distance"
         )
-    if not 0.0 <= cfg.augment.mix_fraction <= 1.0 or cfg.augment.mix_shift < 0:
-        raise TrainingError(
-            f"mix_fraction must lie in [0, 1] and mix_shift be >= 0 (got {cfg.augment.mix_fraction}, "
-            f"{cfg.augment.mix_shift} m)"
-        )
-    if cfg.augment.roll < 0:
-        raise TrainingError(f"roll must be >= 0 radians (got {cfg.augment.roll})")
-    if (cfg.augment.mix_fraction > 0 or cfg.augment.roll > 0) and cfg.task != "motion_prior":
-        raise TrainingError(
-            f"mix_fraction and roll are the motion prior's augmentations (its labels follow them); "
-            f"the {cfg.task} network does not read them: leave --mix-fraction and --roll at 0"
-        )
+    check_augment(cfg)
     save_config(cfg, engine, out)
     lib_cfg = LibraryConfig(num_points=cfg.surface_points, seed=cfg.seed)
     cache = Path(cfg.cache).resolve() if cfg.cache else out
