@@ -56,6 +56,15 @@ def build_parser() -> argparse.ArgumentParser:
         help="actions per state (K): one backbone pass serves K action-motion pairs",
     )
     ap.add_argument("--points", type=int, default=None, help="points per cloud (N)")
+    ap.add_argument(
+        "--grid-size",
+        type=float,
+        default=None,
+        metavar="METRES",
+        help="new motion_prior runs: the backbone's finest grid cell edge (default: the network's, 0.05 m "
+        "small, 0.02 m base); scale it with the point spacing when --points changes (half the edge for "
+        "four times the points). With --init the bundle's weights are kept, only the grid changes",
+    )
     ap.add_argument("--lr", type=float, default=None, help="peak learning rate (AdamW)")
     ap.add_argument("--warmup", type=int, default=None, help="linear warm-up steps")
     ap.add_argument(
@@ -253,6 +262,18 @@ def main(argv: list[str] | None = None) -> int:
         model_cfg = overrides.get("model") or cfg.model
         overrides["model"] = dataclasses.replace(
             model_cfg, heads=dataclasses.replace(model_cfg.heads, motion=args.motion_head)
+        )
+
+    if args.grid_size is not None:
+        if args.resume or args.model != "motion_prior":
+            print("train: error: --grid-size is for new motion_prior runs", file=sys.stderr)
+            return 2
+        if not args.grid_size > 0:
+            print(f"train: error: --grid-size must be positive (got {args.grid_size})", file=sys.stderr)
+            return 2
+        model_cfg = overrides.get("model") or cfg.model
+        overrides["model"] = dataclasses.replace(
+            model_cfg, backbone=dataclasses.replace(model_cfg.backbone, grid_size=args.grid_size)
         )
 
     cfg = dataclasses.replace(cfg, **{k: v for k, v in overrides.items() if v is not None})
