@@ -3,7 +3,7 @@
     python evaluate.py --bench DIR --out OUT [--checkpoint CKPT] [--split test_seen|test_unseen|all]
                        [--method ours|oracle-anticipation|oracle-actions|random|A|B|C|D|E|all]
                        [--observed flow|true]
-                       [--frames-per-action K] [--workers K] [--batch B] [--limit N] [--video] [--seed S]
+                       [--frames-per-action K] [--resolution HxW] [--workers K] [--batch B] [--limit N] [--video] [--seed S]
 
 For every test object of the benchmark (``python -m mjx_iad.benchmark build -o DIR --convert``): plan
 actions and anticipate the normal motion (``ours``: the motion prior, without touching the object),
@@ -207,6 +207,14 @@ def _parser() -> argparse.ArgumentParser:
         "the action and chains the flow between them (smaller flow per frame: more robust, K times the cost)",
     )
     ap.add_argument(
+        "--resolution",
+        default="240x320",
+        metavar="HxW",
+        help="rendered RGB-D frames, height x width in pixels (default 240x320; the vertical field of view "
+        "stays the training camera's, so more pixels make each one cover less of the object: 1.3 cm at "
+        "5 m for 240 rows). S_0, the optical flow and the depth ICP all use these frames",
+    )
+    ap.add_argument(
         "--workers", type=int, default=1, help="processes evaluating objects in parallel (default 1)"
     )
     ap.add_argument(
@@ -247,6 +255,12 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.bench is None:
         return _random_asr(ap, args)
+    try:
+        height, width = (int(v) for v in args.resolution.lower().split("x"))
+    except ValueError:
+        ap.error(f"--resolution: expected HEIGHTxWIDTH in pixels, e.g. 480x640 (got {args.resolution!r})")
+    if not (16 <= height <= 4096 and 16 <= width <= 4096):
+        ap.error(f"--resolution: {height}x{width} is outside 16..4096 pixels a side")
     if min(args.workers, args.batch, args.frames_per_action) < 1 or (
         (args.limit is not None and args.limit < 1)
         or (args.per_category is not None and args.per_category < 1)
@@ -301,7 +315,9 @@ def main(argv: list[str] | None = None) -> int:
                 seed=args.seed,
                 video=args.video,
                 figures=not args.no_figures,
-                execution=ExecutionConfig(frames_per_action=args.frames_per_action),
+                execution=ExecutionConfig(
+                    height=height, width=width, frames_per_action=args.frames_per_action
+                ),
             )
             summary = evaluation.run_benchmark(
                 args.bench,

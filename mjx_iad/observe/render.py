@@ -55,6 +55,9 @@ class RgbdRenderer:
         # No multisampling: an anti-aliased edge pixel mixes two surfaces' colours while its depth and
         # segmentation come from one, so back-projected colours would bleed; it also halves the cost.
         model.vis.quality.offsamples = 0
+        # The offscreen buffer (640 x 480 unless the MJCF says otherwise) must hold the frame.
+        model.vis.global_.offwidth = max(model.vis.global_.offwidth, cfg.width)
+        model.vis.global_.offheight = max(model.vis.global_.offheight, cfg.height)
         self._renderer = mujoco.Renderer(model, cfg.height, cfg.width)
         has_copies = bool(np.any(model.geom_group == BACKFACE_GROUP))
         self._opt = mujoco.MjvOption()
