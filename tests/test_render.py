@@ -164,6 +164,28 @@ def test_frame_pose_and_depth_match_mj_ray(two_link_model):
                 assert m.geom_bodyid[geomid[0]] == body
 
 
+def test_frames_larger_than_the_default_offscreen_buffer(two_link_model):
+    """A frame wider than MuJoCo's default 640 x 480 offscreen buffer (evaluate.py --resolution) renders
+    at its size, and its depth still is C MuJoCo's ray distance."""
+    m = mujoco.MjModel.from_xml_path(str(two_link_model))
+    d = mujoco.MjData(m)
+    cam = CameraConfig(height=500, width=720)
+    assert m.vis.global_.offwidth < cam.width and m.vis.global_.offheight < cam.height
+    center = _pose(m, d, "rest", np.random.default_rng(0))
+    groups = np.zeros(6, np.uint8)
+    groups[VISUAL_GROUP] = 1
+    with RgbdRenderer(m, cam) as renderer:
+        frame = renderer.render(d, center, *VIEWS[0])
+    assert frame.depth.shape == frame.rgb.shape[:2] == (500, 720)
+    rows, cols = np.nonzero(np.isfinite(frame.depth))
+    pick = np.random.default_rng(2).choice(len(rows), 20, replace=False)
+    points_c = backproject(frame.depth, cam)[rows[pick], cols[pick]]
+    geomid = np.zeros(1, np.int32)
+    for p_c, p_w in zip(points_c, cloud_to_world(points_c, frame), strict=True):
+        ray = (p_w - frame.eye) / np.linalg.norm(p_w - frame.eye)
+        assert abs(mujoco.mj_ray(m, d, frame.eye, ray, groups, 1, -1, geomid) - np.linalg.norm(p_c)) < 2e-3
+
+
 OBJECTS = ["two_link_cabinet"] + [f.name for f in PARTNET_FOLDERS]
 
 
