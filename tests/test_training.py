@@ -239,6 +239,39 @@ def test_mix_fraction_flag_and_refusals(tmp_path, monkeypatch):
         training.train(cfg, progress=False)
 
 
+def test_grid_size_flag_changes_only_the_grid_of_the_network(tmp_path, monkeypatch):
+    """--grid-size replaces the backbone's finest cell edge of the network the run would build (the
+    --init bundle's, or the preset's), nothing else; bad uses exit 2 before any work."""
+    import train as train_cli
+    from mjx_iad.model import checkpoint
+
+    seen = {}
+
+    def fake_train(cfg, resume=False, progress=True):
+        seen["cfg"] = cfg
+        raise training.TrainingError("stopped by the test")
+
+    monkeypatch.setattr(training, "train", fake_train)
+    bundle = "assets/checkpoints/motion_prior"
+    args = ["--grid-size", "0.025", "--init", bundle, "--points", "2048", "--out", str(tmp_path / "a")]
+    assert train_cli.main(args) == 1
+    shipped = checkpoint.load(bundle).config
+    assert seen["cfg"].model == dataclasses.replace(
+        shipped, backbone=dataclasses.replace(shipped.backbone, grid_size=0.025)
+    )
+    assert training.TrainConfig.from_dict(seen["cfg"].to_dict()).model.backbone.grid_size == 0.025
+    assert train_cli.main(["--grid-size", "0.03", "--preset", "cpu", "--out", str(tmp_path / "b")]) == 1
+    assert seen["cfg"].model.backbone.grid_size == 0.03
+    assert seen["cfg"].model.heads == training.preset("cpu").model.heads
+    for bad in (
+        ["--grid-size", "0"],
+        ["--grid-size", "0.02", "--resume"],
+        ["--grid-size", "0.02", "--model", "where2act"],
+    ):
+        assert train_cli.main([*bad, "--out", str(tmp_path / "c")]) == 2
+        assert not (tmp_path / "c").exists()
+
+
 def _losses(run_dir):
     return {int(r["step"]): float(r["loss"]) for r in csv.DictReader((run_dir / "metrics.csv").open())}
 
