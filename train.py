@@ -268,13 +268,13 @@ def main(argv: list[str] | None = None) -> int:
         if args.resume or args.model != "motion_prior":
             print("train: error: --grid-size is for new motion_prior runs", file=sys.stderr)
             return 2
-        if not args.grid_size > 0:
-            print(f"train: error: --grid-size must be positive (got {args.grid_size})", file=sys.stderr)
-            return 2
         model_cfg = overrides.get("model") or cfg.model
-        overrides["model"] = dataclasses.replace(
-            model_cfg, backbone=dataclasses.replace(model_cfg.backbone, grid_size=args.grid_size)
-        )
+        try:  # BackboneConfig holds the bound (grid_size > 0)
+            backbone = dataclasses.replace(model_cfg.backbone, grid_size=args.grid_size)
+        except InputError as e:
+            print(f"train: error: --grid-size {args.grid_size}: {e}", file=sys.stderr)
+            return 2
+        overrides["model"] = dataclasses.replace(model_cfg, backbone=backbone)
 
     cfg = dataclasses.replace(cfg, **{k: v for k, v in overrides.items() if v is not None})
     if args.moving_weight is not None:

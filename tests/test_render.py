@@ -142,8 +142,6 @@ def test_frame_pose_and_depth_match_mj_ray(two_link_model):
     d = mujoco.MjData(m)
     cam = CameraConfig(height=60, width=80)
     center = _pose(m, d, "rest", np.random.default_rng(0))
-    groups = np.zeros(6, np.uint8)
-    groups[VISUAL_GROUP] = 1
     with RgbdRenderer(m, cam) as renderer:
         for az, alt in VIEWS:
             frame = renderer.render(d, center, az, alt)
@@ -152,16 +150,24 @@ def test_frame_pose_and_depth_match_mj_ray(two_link_model):
             np.testing.assert_allclose(
                 frame.r_wc, np.asarray(look_at(jnp.asarray(eye), jnp.asarray(center))), atol=1e-6
             )
-            rows, cols = np.nonzero(np.isfinite(frame.depth))
-            pick = np.random.default_rng(1).choice(len(rows), 40, replace=False)
-            points_c = backproject(frame.depth, cam)[rows[pick], cols[pick]]
-            points_w = cloud_to_world(points_c, frame)
-            geomid = np.zeros(1, np.int32)
-            for p_c, p_w, body in zip(points_c, points_w, frame.body[rows[pick], cols[pick]], strict=True):
-                ray = (p_w - frame.eye) / np.linalg.norm(p_w - frame.eye)
-                dist = mujoco.mj_ray(m, d, frame.eye, ray, groups, 1, -1, geomid)
-                assert abs(dist - np.linalg.norm(p_c)) < 2e-3, (az, dist, np.linalg.norm(p_c))
-                assert m.geom_bodyid[geomid[0]] == body
+            _assert_depth_is_ray_distance(m, d, frame, cam, 40, seed=1)
+
+
+def _assert_depth_is_ray_distance(m, d, frame, cam: CameraConfig, count: int, seed: int) -> None:
+    """``count`` random object pixels of ``frame``: depth back-projected = C MuJoCo's ray distance
+    (within 2 mm) along the pixel's ray, and the ray hits the body the segmentation names."""
+    groups = np.zeros(6, np.uint8)
+    groups[VISUAL_GROUP] = 1
+    rows, cols = np.nonzero(np.isfinite(frame.depth))
+    pick = np.random.default_rng(seed).choice(len(rows), count, replace=False)
+    points_c = backproject(frame.depth, cam)[rows[pick], cols[pick]]
+    points_w = cloud_to_world(points_c, frame)
+    geomid = np.zeros(1, np.int32)
+    for p_c, p_w, body in zip(points_c, points_w, frame.body[rows[pick], cols[pick]], strict=True):
+        ray = (p_w - frame.eye) / np.linalg.norm(p_w - frame.eye)
+        dist = mujoco.mj_ray(m, d, frame.eye, ray, groups, 1, -1, geomid)
+        assert abs(dist - np.linalg.norm(p_c)) < 2e-3, (dist, np.linalg.norm(p_c))
+        assert m.geom_bodyid[geomid[0]] == body
 
 
 def test_frames_larger_than_the_default_offscreen_buffer(two_link_model):
@@ -172,18 +178,10 @@ def test_frames_larger_than_the_default_offscreen_buffer(two_link_model):
     cam = CameraConfig(height=500, width=720)
     assert m.vis.global_.offwidth < cam.width and m.vis.global_.offheight < cam.height
     center = _pose(m, d, "rest", np.random.default_rng(0))
-    groups = np.zeros(6, np.uint8)
-    groups[VISUAL_GROUP] = 1
     with RgbdRenderer(m, cam) as renderer:
         frame = renderer.render(d, center, *VIEWS[0])
     assert frame.depth.shape == frame.rgb.shape[:2] == (500, 720)
-    rows, cols = np.nonzero(np.isfinite(frame.depth))
-    pick = np.random.default_rng(2).choice(len(rows), 20, replace=False)
-    points_c = backproject(frame.depth, cam)[rows[pick], cols[pick]]
-    geomid = np.zeros(1, np.int32)
-    for p_c, p_w in zip(points_c, cloud_to_world(points_c, frame), strict=True):
-        ray = (p_w - frame.eye) / np.linalg.norm(p_w - frame.eye)
-        assert abs(mujoco.mj_ray(m, d, frame.eye, ray, groups, 1, -1, geomid) - np.linalg.norm(p_c)) < 2e-3
+    _assert_depth_is_ray_distance(m, d, frame, cam, 20, seed=2)
 
 
 OBJECTS = ["two_link_cabinet"] + [f.name for f in PARTNET_FOLDERS]

@@ -265,6 +265,7 @@ def test_grid_size_flag_changes_only_the_grid_of_the_network(tmp_path, monkeypat
     assert seen["cfg"].model.heads == training.preset("cpu").model.heads
     for bad in (
         ["--grid-size", "0"],
+        ["--grid-size", "nan"],
         ["--grid-size", "0.02", "--resume"],
         ["--grid-size", "0.02", "--model", "where2act"],
     ):

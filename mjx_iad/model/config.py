@@ -124,7 +124,7 @@ class BackboneConfig:
                 f"{self.serialization_depth} is outside [1, 10]",
                 "10 bits per axis fit 30-bit codes",
             )
-        if self.grid_size <= 0 or self.patch_size < 1 or self.pooling_stride < 2 or self.mlp_ratio <= 0:
+        if not self.grid_size > 0 or self.patch_size < 1 or self.pooling_stride < 2 or not self.mlp_ratio > 0:
             _fail(
                 "BackboneConfig",
                 "grid_size, patch_size, pooling_stride or mlp_ratio is out of range",
