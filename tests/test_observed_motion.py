@@ -306,6 +306,30 @@ def test_reach_gate_replaces_a_gross_estimate(textureless_door):
         assert flow.anchor_displacement(gated.transform, held) <= reach
 
 
+def test_a_hint_that_moves_the_held_point_past_the_reach_is_not_ruled_out(textureless_door):
+    """A part may carry its held point farther than the cup pulls it (a bucket's handle swings on under
+    gravity after the cup lets go). The flow start is the identity (flow saw too little), the hint the
+    true turn, and the reach half the true displacement. The gate must not rule the hint out: it widens
+    the bound to the hint's own displacement, and the hint wins on the frames. (With the ICP steps off
+    the starts are scored as given, as when ICP from the identity cannot find a thin handle; with the
+    bound at the reach alone the identity won.)"""
+    cfg = flow.FlowConfig(reach_margin=0.01, icp_iterations=0, icp_multistart=False, icp_angles=())
+    for s in textureless_door:
+        f0, f1 = s["frames"]
+        mask, truth = s["true"].inliers, s["true"].transform
+        points0 = backproject(f0.depth, CAMERA)[mask]  # (K, 3)
+        moved = points0 @ truth[:3, :3].T + truth[:3, 3]
+        held = points0[np.argmax(np.linalg.norm(moved - points0, axis=1))]
+        reach = 0.5 * flow.anchor_displacement(truth, held)
+        hinted = flow.refine_motion(
+            f0, f1, CAMERA, mask, np.eye(4), cfg, anchor=held, reach=reach, hints=(("anticipated", truth),)
+        )
+        assert (
+            hinted.start == "anticipated" and flow.anchor_displacement(hinted.transform, held) > 1.9 * reach
+        )
+        np.testing.assert_allclose(hinted.transform, truth, atol=1e-12)
+
+
 def test_an_anticipated_hint_is_tested_against_the_frames_not_trusted(textureless_door):
     """The AD loop passes the anticipated motion as one more ICP start. A hint 3 degrees off the true
     turn wins over a flow estimate that ICP cannot repair (0.5 m off) and ends within 2 degrees / 1 cm

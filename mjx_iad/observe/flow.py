@@ -121,7 +121,10 @@ class FlowConfig:
     # moves it farther than the cup can pull it (the action's distance, given as ``reach``) plus this
     # margin (metres: the weld's give) is not physical; refine_motion then keeps the best start that
     # respects it. Measured on normal objects under the oracle: correct estimates moved it <= 0.22 m
-    # for 0.18 m pulls, the gross failures 0.25-0.33 m.
+    # for 0.18 m pulls, the gross failures 0.25-0.33 m. A hint (the anticipated motion) that moves it
+    # farther widens the bound to its own displacement: 0.3% of the oracle's actions carried the held
+    # point past 0.22 m (a bucket's handle swinging on after the cup lets go), and ruling the normal
+    # motion out there lost the part's track for the rest of its actions.
     reach_margin: float = 0.04
 
 
@@ -596,7 +599,8 @@ def refine_motion(
     start replaces it only when lower by ``cfg.icp_margin``, a hint unless higher by more than
     ``cfg.hint_margin``. With ``anchor`` (3,) (the camera-frame point the cup holds) the results that
     move it farther than ``reach + cfg.reach_margin`` metres are out of the running unless all are;
-    then the one that moves it least wins. Returns the winner with ``start`` and the region points'
+    then the one that moves it least wins. ``reach`` grows to the farthest any hint moves the anchor:
+    a hint's motion is never ruled out by the bound. Returns the winner with ``start`` and the region points'
     ``pixels``.
 
     ``region`` (H, W) bool: frame-0 pixels of the part (its object pixels with finite depth are used,
@@ -638,8 +642,12 @@ def refine_motion(
     flow_result = results[0]
     hinted = {id(r) for r in results[len(results) - len(hints) :]}  # the hints' results come last
     if anchor is not None:
+        # A hint is a motion the caller holds possible (a normal part's): where it moves the held point
+        # farther than the pull (a handle that swings on under gravity after the cup lets go), the bound
+        # grows to it, or the hint itself, and the motion it anticipates, would be ruled out.
+        bound = max([reach] + [anchor_displacement(np.asarray(t, np.float64), anchor) for _, t in hints])
         moved = [anchor_displacement(r.transform, anchor) for r in results]
-        within = [r for r, m in zip(results, moved, strict=True) if m <= reach + cfg.reach_margin]
+        within = [r for r, m in zip(results, moved, strict=True) if m <= bound + cfg.reach_margin]
         if not within:
             return results[int(np.argmin(moved))]
         results = within
