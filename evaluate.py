@@ -101,6 +101,15 @@ def _parser() -> argparse.ArgumentParser:
         "better by --hint-margin)",
     )
     ap.add_argument(
+        "--unmeasured",
+        choices=("identity", "anticipated"),
+        default="identity",
+        help="what an action is observed to do when the frames cannot measure it (too few flow "
+        "correspondences on the part's tracked region, too small a region for the depth refinement): "
+        "identity: the part did not move (evidence of a jam); anticipated: its anticipated motion (no "
+        "evidence either way; the tracked region follows the normal motion) (default identity)",
+    )
+    ap.add_argument(
         "--hint-margin",
         type=float,
         default=None,
@@ -310,6 +319,7 @@ def main(argv: list[str] | None = None) -> int:
                     if getattr(args, k)
                 },
                 anticipated_start=not args.no_anticipated_start,
+                unmeasured=args.unmeasured,
                 flow=flow_config,
                 anticipation=anticipation,
                 seed=args.seed,

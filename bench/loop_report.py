@@ -303,6 +303,14 @@ def report(results: list[dict]) -> dict:
         "static": sum(surface(a) == "static" for a in actions) / n,
         "held": len(held) / n,
         "held_moved": sum(a["success"] for a in held) / max(len(held), 1),
+        # Actions observed from frames whose motion the frames could not measure (records from before
+        # the fourteenth session do not say: None).
+        "unmeasured": (
+            sum(a.get("measured") is False for a in actions)
+            / max(sum(a.get("measured") is not None for a in actions), 1)
+            if any("measured" in a for a in actions)
+            else None
+        ),
         "by_place": outcome_by_place(results),
         "predicted_parts": len(steps),
         "predicted_parts_static": sum(p["link"] is None for res in results for p in res["predicted_parts"]),
@@ -339,6 +347,11 @@ def _print(run: str, r: dict) -> None:
     print(
         f"  actions: {r['actions']}; void {100 * r['void']:.0f}%, static body {100 * r['static']:.0f}%, "
         f"movable part {100 * r['held']:.0f}% (of which moved {100 * r['held_moved']:.0f}%)"
+        + (
+            ""
+            if r["unmeasured"] is None
+            else f"; of those observed from frames, {100 * r['unmeasured']:.1f}% not measurable (too small a region)"
+        )
     )
     print(
         "  actions by place in their predicted part (void / static body / movable part): "

@@ -90,6 +90,13 @@ class LoopConfig:
     # ICP tests the normal hypothesis against the frames, and it is kept unless another start explains
     # frame 1's depth better by FlowConfig.hint_margin (docs/evaluation.md).
     anticipated_start: bool = True
+    # An action whose motion the frames cannot measure (flow found too few consistent correspondences
+    # on the part's region, and the region is too small for the depth refinement: a flap seen edge-on,
+    # a part gone out of view) is observed as "identity" (the part did not move: the evidence of a jam,
+    # though nothing was seen) or as its "anticipated" motion (no evidence either way: the step adds
+    # nothing to the score, and the tracked region follows the normal motion instead of staying where
+    # the part was). Measured in docs/evaluation.md (fourteenth session).
+    unmeasured: str = "identity"
     # ours: a predicted part examines the movable part most of its actions held ("held"; the cup's
     # weld body, as D and E map actions; the mask's vote where none held one) or the part most of its
     # predicted mask's S_0 points show ("mask").
@@ -165,6 +172,7 @@ class LoopConfig:
                 "use action_anchor 'planned'",
             )
         require_choice(self.flow_region, ("tracked", "moving"), "LoopConfig.flow_region", "region")
+        require_choice(self.unmeasured, ("identity", "anticipated"), "--unmeasured", "rule")
         if not self.left_behind_tolerance > 0:
             raise InputError(
                 None,
@@ -332,18 +340,22 @@ class _Observer:
             hints = ()
             if anticipated is not None and cfg.anticipated_start and len(frames) == 2:
                 hints = (("anticipated", np.asarray(anticipated)),)
+            measured = []
             for before, after in zip(frames[:-1], frames[1:], strict=True):
                 mask = None
                 if cfg.flow_region == "tracked":
                     acc = motion @ self.acc
                     mask = region_mask(apply_transform(acc, self.points), before, scene.camera, dilate=1)
                 anchor = apply_transform(motion, held)
-                motion = (
-                    flow.observed_motion(
-                        before, after, scene.camera, mask, cfg.flow, anchor, reach, hints
-                    ).transform
-                    @ motion
+                estimate = flow.observed_motion(
+                    before, after, scene.camera, mask, cfg.flow, anchor, reach, hints
                 )
+                measured.append(estimate.moved or mask is None)  # no region: not moving is a measurement
+                motion = estimate.transform @ motion
+            action.measured = all(measured)
+            # The anticipated motion covers the whole action: it stands in only where no frame pair measured.
+            if cfg.unmeasured == "anticipated" and anticipated is not None and not any(measured):
+                motion = np.asarray(anticipated, np.float64)
         self.acc = motion @ self.acc
         return motion
 
@@ -541,6 +553,7 @@ def _action_record(action, target: str | None, phase: str, step=None) -> dict:
         "position_w": np.round(action.contact.position, 5).tolist(),
         "direction_w": np.round(action.direction, 5).tolist(),
         "planned_position_c": np.round(action.planned_position, 5).tolist(),
+        "measured": action.measured,
     }
     if step is not None:
         rec.update(

@@ -122,6 +122,10 @@ class ExecutedAction:
     frame_after: Frame | None = None
     frames: list[Frame] = field(default_factory=list)  # frame_before, the intermediate frames, frame_after
     frame_qpos: list[np.ndarray] = field(default_factory=list)  # the joint values of ``frames``
+    # Set by the AD loop's observer (evaluation._Observer): False when the frames could not measure the
+    # part's motion (too few flow correspondences and too small a region for the depth refinement);
+    # None: not observed from frames.
+    measured: bool | None = None
 
 
 class Scene:

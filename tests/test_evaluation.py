@@ -595,6 +595,43 @@ def test_tracked_anchor_follows_the_part_the_plan_lost(two_link_model, anchor):
             assert off_ray < 0.02
 
 
+def test_an_action_the_frames_cannot_measure_is_identity_or_its_anticipated_motion(two_link_model):
+    """The drawer is pulled out. Tracked from its S_0 points the frames measure the pull (close to the
+    simulator's motion); tracked from one point (a region of 9 pixels: too few flow correspondences and
+    too small for the depth refinement) they cannot: the action is recorded as unmeasured and observed
+    as the identity, or as the anticipated motion with ``unmeasured="anticipated"``."""
+    from mjx_iad import evaluation
+    from mjx_iad.execution import Scene
+    from mjx_iad.observe import flow
+
+    with Scene(two_link_model, (200.0, 30.0)) as scene:
+        cloud = scene.cloud(512, 0)
+        drawer = scene.model.body("link_0").id
+        on_drawer = np.asarray(cloud.body) == drawer - 1
+        points = np.asarray(cloud.xyz, np.float64)[on_drawer]  # (K, 3) camera frame
+        i = int(np.flatnonzero(on_drawer)[5])
+        pull = np.array([-1.0, 0.0, 0.0]) @ scene.r_wc  # world -x: out of the cabinet (camera frame)
+        action = scene.act(np.asarray(cloud.xyz[i], np.float64), pull)
+        assert action.link == "link_0" and action.displacement > 0.1
+        truth = flow.true_motion(
+            scene.model, action.qpos_before, action.qpos_after, drawer, action.frame_before
+        ).transform
+        anticipated = np.eye(4)
+        anticipated[:3, 3] = [0.3, 0.0, 0.0]  # any motion: it is only a stand-in
+        for rule in ("identity", "anticipated"):
+            cfg = evaluation.LoopConfig(unmeasured=rule, figures=False)
+            seen = evaluation._Observer(scene, cfg, points)(action, anticipated)
+            assert action.measured is True
+            np.testing.assert_allclose(seen[:3, 3], truth[:3, 3], atol=0.01)
+            blind = evaluation._Observer(scene, cfg, points[:1])(action, anticipated)
+            assert action.measured is False
+            np.testing.assert_array_equal(blind, np.eye(4) if rule == "identity" else anticipated)
+    from converters.errors import InputError
+
+    with pytest.raises(InputError, match="--unmeasured"):
+        evaluation.LoopConfig(unmeasured="zero")
+
+
 def test_observed_state_update_moves_the_mask_by_the_observed_motion(two_link_model):
     """state_update="observed": the planner's next state is S_t with the mask moved by the motion the
     drawer really made (its body pose from the recorded joint values by MuJoCo's forward kinematics),
