@@ -107,7 +107,8 @@ def _parser() -> argparse.ArgumentParser:
         help="what an action is observed to do when the frames cannot measure it (too few flow "
         "correspondences on the part's tracked region, too small a region for the depth refinement): "
         "identity: the part did not move (evidence of a jam); anticipated: its anticipated motion (no "
-        "evidence either way; the tracked region follows the normal motion) (default identity)",
+        "evidence either way; the tracked region follows the normal motion; for ours and the oracle "
+        "methods, which anticipate each action: the baselines keep the identity) (default identity)",
     )
     ap.add_argument(
         "--hint-margin",

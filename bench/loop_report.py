@@ -303,12 +303,12 @@ def report(results: list[dict]) -> dict:
         "static": sum(surface(a) == "static" for a in actions) / n,
         "held": len(held) / n,
         "held_moved": sum(a["success"] for a in held) / max(len(held), 1),
-        # Actions observed from frames whose motion the frames could not measure (records from before
-        # the fourteenth session do not say: None).
+        # Of the actions observed from frames, the share the frames could not measure (None: no record
+        # says, as before the fourteenth session or with --observed true).
         "unmeasured": (
             sum(a.get("measured") is False for a in actions)
             / max(sum(a.get("measured") is not None for a in actions), 1)
-            if any("measured" in a for a in actions)
+            if any(a.get("measured") is not None for a in actions)
             else None
         ),
         "by_place": outcome_by_place(results),

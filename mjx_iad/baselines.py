@@ -336,6 +336,7 @@ def run_baseline(
                     "residual": [],
                 }
             observed = track["observer"](action)
+            actions[-1]["measured"] = action.measured  # the record was written before the observation
             track["observed"].append(observed)
             if test == "joint":
                 track["residual"].append(joint_disagreement(points, observed, hinge, axis, origin))

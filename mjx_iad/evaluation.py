@@ -95,7 +95,9 @@ class LoopConfig:
     # a part gone out of view) is observed as "identity" (the part did not move: the evidence of a jam,
     # though nothing was seen) or as its "anticipated" motion (no evidence either way: the step adds
     # nothing to the score, and the tracked region follows the normal motion instead of staying where
-    # the part was). Measured in docs/evaluation.md (fourteenth session).
+    # the part was). "anticipated" needs the action's anticipated motion: ours, the oracle methods and
+    # random have one; the baselines do not and keep the identity. Measured in docs/evaluation.md
+    # (fourteenth session).
     unmeasured: str = "identity"
     # ours: a predicted part examines the movable part most of its actions held ("held"; the cup's
     # weld body, as D and E map actions; the mask's vote where none held one) or the part most of its
@@ -352,9 +354,11 @@ class _Observer:
                 )
                 measured.append(estimate.moved or mask is None)  # no region: not moving is a measurement
                 motion = estimate.transform @ motion
-            action.measured = all(measured)
-            # The anticipated motion covers the whole action: it stands in only where no frame pair measured.
-            if cfg.unmeasured == "anticipated" and anticipated is not None and not any(measured):
+            # With several frame pairs, the action counts as measured if any pair was (the others add
+            # the identity); the anticipated motion covers the whole action, so it stands in only where
+            # no pair measured.
+            action.measured = any(measured)
+            if cfg.unmeasured == "anticipated" and anticipated is not None and not action.measured:
                 motion = np.asarray(anticipated, np.float64)
         self.acc = motion @ self.acc
         return motion

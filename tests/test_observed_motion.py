@@ -309,8 +309,9 @@ def test_reach_gate_replaces_a_gross_estimate(textureless_door):
 def test_a_hint_that_moves_the_held_point_past_the_reach_is_not_ruled_out(textureless_door):
     """A part may carry its held point farther than the cup pulls it (a bucket's handle swings on under
     gravity after the cup lets go). The flow start is the identity (flow saw too little), the hint the
-    true turn, and the reach half the true displacement. The gate must not rule the hint out: it widens
-    the bound to the hint's own displacement, and the hint wins on the frames. (With the ICP steps off
+    true turn, and the reach half the true displacement. The gate must not rule the hint out: the hint's
+    own result is bounded by its displacement, and the hint wins on the frames; a wild hint does not let
+    the other starts past the reach. (With the ICP steps off
     the starts are scored as given, as when ICP from the identity cannot find a thin handle; with the
     bound at the reach alone the identity won.)"""
     cfg = flow.FlowConfig(reach_margin=0.01, icp_iterations=0, icp_multistart=False, icp_angles=())
@@ -328,6 +329,14 @@ def test_a_hint_that_moves_the_held_point_past_the_reach_is_not_ruled_out(textur
             hinted.start == "anticipated" and flow.anchor_displacement(hinted.transform, held) > 1.9 * reach
         )
         np.testing.assert_allclose(hinted.transform, truth, atol=1e-12)
+        # A wild hint (the held point sent 6 reaches sideways) widens only its own bound: the flow start,
+        # here the true turn and past the reach, stays ruled out although it fits the frames best.
+        wild = np.eye(4)
+        wild[:3, 3] = [6.0 * reach, 0.0, 0.0]
+        gated = flow.refine_motion(
+            f0, f1, CAMERA, mask, truth, cfg, anchor=held, reach=reach, hints=(("anticipated", wild @ truth),)
+        )
+        assert gated.start == "anticipated", gated.start
 
 
 def test_an_anticipated_hint_is_tested_against_the_frames_not_trusted(textureless_door):

@@ -122,7 +122,7 @@ class FlowConfig:
     # margin (metres: the weld's give) is not physical; refine_motion then keeps the best start that
     # respects it. Measured on normal objects under the oracle: correct estimates moved it <= 0.22 m
     # for 0.18 m pulls, the gross failures 0.25-0.33 m. A hint (the anticipated motion) that moves it
-    # farther widens the bound to its own displacement: 0.3% of the oracle's actions carried the held
+    # farther may move it that far (its own result only): 0.3% of the oracle's actions carried the held
     # point past 0.22 m (a bucket's handle swinging on after the cup lets go), and ruling the normal
     # motion out there lost the part's track for the rest of its actions.
     reach_margin: float = 0.04
@@ -138,7 +138,10 @@ class ObservedMotion:
     inliers: np.ndarray
     num_candidates: int  # consistent 3D correspondences the fit saw (forward + backward)
     num_inliers: int  # of those, the inliers of ``transform``
-    moved: bool  # False when the region showed too few moving correspondences (transform = identity)
+    # False when the fit had too few correspondences and no depth refinement ran (transform = identity):
+    # without a mask, nothing moved; with one, the frames could not measure the region (too few
+    # consistent flow vectors and too few pixels for the refinement). True once depth refined it.
+    moved: bool
     # Depth refinement: the start that won ("" off or not run, "flow", "identity", "hinge<j>"), its cost.
     refined_from: str = ""
     icp_cost: float = float("nan")
@@ -599,9 +602,10 @@ def refine_motion(
     start replaces it only when lower by ``cfg.icp_margin``, a hint unless higher by more than
     ``cfg.hint_margin``. With ``anchor`` (3,) (the camera-frame point the cup holds) the results that
     move it farther than ``reach + cfg.reach_margin`` metres are out of the running unless all are;
-    then the one that moves it least wins. ``reach`` grows to the farthest any hint moves the anchor:
-    a hint's motion is never ruled out by the bound. Returns the winner with ``start`` and the region points'
-    ``pixels``.
+    then the one that moves it least wins. A hint's own result is bounded by the farther of ``reach``
+    and the hint's displacement of the anchor (plus the margin), so the bound does not rule out the
+    motion a hint anticipates; the other starts keep ``reach``. Returns the winner with ``start`` and
+    the region points' ``pixels``.
 
     ``region`` (H, W) bool: frame-0 pixels of the part (its object pixels with finite depth are used,
     a seeded subset of ``cfg.icp_points``). None when fewer than ``cfg.icp_min_points`` are valid.
@@ -640,14 +644,21 @@ def refine_motion(
         for name, t in starts
     ]
     flow_result = results[0]
-    hinted = {id(r) for r in results[len(results) - len(hints) :]}  # the hints' results come last
+    hint_results = results[len(results) - len(hints) :]  # the hints' results come last
+    hinted = {id(r) for r in hint_results}
     if anchor is not None:
-        # A hint is a motion the caller holds possible (a normal part's): where it moves the held point
-        # farther than the pull (a handle that swings on under gravity after the cup lets go), the bound
-        # grows to it, or the hint itself, and the motion it anticipates, would be ruled out.
-        bound = max([reach] + [anchor_displacement(np.asarray(t, np.float64), anchor) for _, t in hints])
+        # A hint is a motion the caller holds possible (a normal part's): its own result may move the
+        # held point as far as the hint does (a handle that swings on under gravity after the cup lets
+        # go), or the motion it anticipates would be ruled out. Every other start keeps the pull's bound,
+        # so a wild hint does not let gross estimates of the other starts in.
+        bound = {
+            id(r): max(reach, anchor_displacement(np.asarray(t, np.float64), anchor))
+            for r, (_, t) in zip(hint_results, hints, strict=True)
+        }
         moved = [anchor_displacement(r.transform, anchor) for r in results]
-        within = [r for r, m in zip(results, moved, strict=True) if m <= bound + cfg.reach_margin]
+        within = [
+            r for r, m in zip(results, moved, strict=True) if m <= bound.get(id(r), reach) + cfg.reach_margin
+        ]
         if not within:
             return results[int(np.argmin(moved))]
         results = within
