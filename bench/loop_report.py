@@ -286,6 +286,9 @@ def report(results: list[dict]) -> dict:
                 float(np.linalg.norm(np.asarray(t["observed"][-1]) - start))
             )
     n = max(len(actions), 1)
+    # Whether the frames measured each action observed from them (records before the fourteenth
+    # session, and --observed true, do not say).
+    measured = [a["measured"] for a in actions if a.get("measured") is not None]
 
     def median(x):
         return float(np.median(x)) if x else float("nan")
@@ -303,14 +306,7 @@ def report(results: list[dict]) -> dict:
         "static": sum(surface(a) == "static" for a in actions) / n,
         "held": len(held) / n,
         "held_moved": sum(a["success"] for a in held) / max(len(held), 1),
-        # Of the actions observed from frames, the share the frames could not measure (None: no record
-        # says, as before the fourteenth session or with --observed true).
-        "unmeasured": (
-            sum(a.get("measured") is False for a in actions)
-            / max(sum(a.get("measured") is not None for a in actions), 1)
-            if any(a.get("measured") is not None for a in actions)
-            else None
-        ),
+        "unmeasured": measured.count(False) / len(measured) if measured else None,
         "by_place": outcome_by_place(results),
         "predicted_parts": len(steps),
         "predicted_parts_static": sum(p["link"] is None for res in results for p in res["predicted_parts"]),

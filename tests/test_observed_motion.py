@@ -311,9 +311,8 @@ def test_a_hint_that_moves_the_held_point_past_the_reach_is_not_ruled_out(textur
     gravity after the cup lets go). The flow start is the identity (flow saw too little), the hint the
     true turn, and the reach half the true displacement. The gate must not rule the hint out: the hint's
     own result is bounded by its displacement, and the hint wins on the frames; a wild hint does not let
-    the other starts past the reach. (With the ICP steps off
-    the starts are scored as given, as when ICP from the identity cannot find a thin handle; with the
-    bound at the reach alone the identity won.)"""
+    the other starts past the reach. (With the ICP steps off the starts are scored as given, as when ICP
+    from the identity cannot find a thin handle; with the bound at the reach alone the identity won.)"""
     cfg = flow.FlowConfig(reach_margin=0.01, icp_iterations=0, icp_multistart=False, icp_angles=())
     for s in textureless_door:
         f0, f1 = s["frames"]
