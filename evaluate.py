@@ -210,6 +210,16 @@ def _parser() -> argparse.ArgumentParser:
         "(default LoopConfig.part_map)",
     )
     ap.add_argument(
+        "--twin-state",
+        choices=("object", "own"),
+        default=None,
+        help="oracle-anticipation, oracle-actions and random: the state the normal twin starts each part's "
+        "examination from: object = the test object's joint values (clamped to the twin's limits), so "
+        "that what earlier parts did differently on the object does not send the next part's actions to "
+        "another part; own = the state the same actions left the twin in, as before 2026-12-24 "
+        "(default LoopConfig.twin_state)",
+    )
+    ap.add_argument(
         "--frames-per-action",
         type=int,
         default=1,
@@ -316,7 +326,7 @@ def main(argv: list[str] | None = None) -> int:
                 flow_region=args.flow_region,
                 **{
                     k: getattr(args, k)
-                    for k in ("part_map", "action_anchor", "state_update", "mask_update")
+                    for k in ("part_map", "action_anchor", "state_update", "mask_update", "twin_state")
                     if getattr(args, k)
                 },
                 anticipated_start=not args.no_anticipated_start,

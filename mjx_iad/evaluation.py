@@ -127,6 +127,12 @@ class LoopConfig:
     # Oracle: points drawn among those whose lever (speed per unit joint motion) lies between these
     # quantiles: a long lever turns a hinge little per 0.18 m action, a very short one needs much torque.
     lever_band: tuple[float, float] = (0.3, 0.7)
+    # Twin methods: the state the normal twin starts each part's examination from. "object": the test
+    # object's joint values (Scene.match_joints), so that what earlier parts did differently (a
+    # range-limited part that rests open, a flap an action moved on the object and not on the twin)
+    # does not send the next part's actions, chosen on the twin's frame, to another part of the object;
+    # "own": the twin's own state, as it was left by the same actions (before the sixteenth session).
+    twin_state: str = "object"
     video: bool = False
     figures: bool = True
 
@@ -137,6 +143,7 @@ class LoopConfig:
         require_choice(self.part_map, ("held", "mask"), "LoopConfig.part_map", "mapping")
         require_choice(self.state_update, ("predicted", "observed"), "LoopConfig.state_update", "update")
         require_choice(self.mask_update, ("predicted", "observed"), "LoopConfig.mask_update", "update")
+        require_choice(self.twin_state, ("object", "own"), "--twin-state", "state")
         # Options that read an executed action's observation before the next action is planned.
         for active, element, what, instead in (
             (
@@ -683,6 +690,8 @@ def run_twin(prep: Prepared, twin, cfg: LoopConfig, nets=None) -> tuple[list[dic
         points = _subset(np.asarray(cloud.xyz)[mask].astype(np.float64), cfg.trajectory_points, prep.seed)
         observer = _Observer(scene, cfg, points)
         anticipated, observed, phases = [], [], []
+        if cfg.twin_state == "object":
+            twin.match_joints(scene)
         phase, sign, overshoots = "forward", _opening_sign(twin, body_t), 0
         (lo, hi), limited = twin.joint_range(body_t)
         span = (hi - lo) if limited else 2 * np.pi
@@ -871,7 +880,13 @@ def evaluate_objects(
                 extra = {}
             else:
                 xml = twin_model(bench, prep.row, rows_by_id, cache)
-                twin = Scene(xml, (prep.scene.azimuth, prep.scene.altitude), prep.scene.camera, cfg.execution)
+                twin = Scene(
+                    xml,
+                    (prep.scene.azimuth, prep.scene.altitude),
+                    prep.scene.camera,
+                    cfg.execution,
+                    center=prep.scene.center,  # the object's camera, not one about the twin's own centre
+                )
                 parts, actions = run_twin(prep, twin, cfg, prior)
                 extra = {}
             extra["seconds_anticipation"] = plan_share

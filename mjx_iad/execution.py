@@ -139,7 +139,13 @@ class Scene:
         cfg: ExecutionConfig = ExecutionConfig(),
         suction_cfg=None,
         outcome_cfg=None,
+        center: np.ndarray | None = None,
     ):
+        """``view`` (azimuth, altitude) in degrees about ``center`` (3,), the world point the camera
+        looks at (metres; default: the visual centre of the object at rest). A twin of the object (its
+        normal version) must be given the object's centre: an anomaly that changes the rest pose (a
+        range-limited part that cannot close rests open) moves the visual centre, and with it the
+        camera, by up to 0.3 m on the benchmark, so that one camera-frame action would be two places."""
         import dataclasses
 
         from mjx_iad.sim import suction
@@ -152,7 +158,7 @@ class Scene:
         self.data = mujoco.MjData(m)
         self.qpos = self.sim.rest_qpos.copy()
         self._kinematics(self.qpos)
-        self.center = visual_center(m, self.data)
+        self.center = visual_center(m, self.data) if center is None else np.asarray(center, np.float64).copy()
         self.azimuth, self.altitude = view
         self.renderer = RgbdRenderer(m, self.camera)
         # The movable part each body moves with (itself or its nearest ancestor with joints), -1: static.
@@ -307,6 +313,36 @@ class Scene:
     def joint_value(self, body: int, qpos: np.ndarray | None = None) -> float:
         j = self.primary_joint(body)
         return float((self.qpos if qpos is None else qpos)[self.model.jnt_qposadr[j]])
+
+    def match_joints(self, other: Scene) -> list[str]:
+        """Move to ``other``'s joint values (the same object up to an anomaly, e.g. its normal twin).
+
+        Joints are matched by name. A joint of another type here (an anomaly swapped a hinge for a
+        slide) keeps its value, since the other's value means something else; a limited joint is
+        clamped to this model's range (an over-travelled part stops at the normal limit). The frame is
+        re-rendered; velocities are zero, as between any two actions. Returns the names of the joints
+        kept or clamped.
+        """
+        m, o = self.model, other.model
+        qpos, off = self.qpos.copy(), []
+        for j in range(m.njnt):
+            if int(m.jnt_type[j]) not in (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE)):
+                continue
+            name = m.jnt(j).name
+            k = mujoco.mj_name2id(o, mujoco.mjtObj.mjOBJ_JOINT, name)
+            if k < 0 or int(o.jnt_type[k]) != int(m.jnt_type[j]):
+                off.append(name)
+                continue
+            value = float(other.qpos[o.jnt_qposadr[k]])
+            if m.jnt_limited[j]:
+                lo, hi = m.jnt_range[j]
+                if not lo <= value <= hi:
+                    off.append(name)
+                value = min(max(value, lo), hi)
+            qpos[m.jnt_qposadr[j]] = value
+        self.qpos = qpos
+        self.frame = self.render()
+        return off
 
     def joint_range(self, body: int) -> tuple[np.ndarray, bool]:
         j = self.primary_joint(body)

@@ -549,6 +549,79 @@ def test_contact_is_the_surface_point_on_the_camera_ray(two_link_model):
         assert action.frames[-1] is action.frame_after and action.frames[0] is action.frame_before
 
 
+@pytest.fixture(scope="module")
+def drawer_rests_open(tmp_path_factory) -> Path:
+    """model.xml of the two-link cabinet whose drawer cannot close (range_limited at the closing end):
+    it rests open, so its visual centre differs from its normal twin's."""
+    from converters.urdf2mjcf import convert
+    from mjx_iad import anomalies
+
+    root = tmp_path_factory.mktemp("rests_open")
+    anomalies.inject(TWO_LINK, root / "urdf", "range_limited", "link_0", 0.8, end="close")
+    convert(root / "urdf", root / "mjcf")
+    return root / "mjcf" / "model.xml"
+
+
+def test_a_twin_sees_through_the_object_camera_and_takes_its_state(two_link_model, drawer_rests_open):
+    """The oracle's twin renders from the object's camera (Scene(center=...)) and starts a part in the
+    object's joint values (Scene.match_joints): then one camera-frame action is one place on both."""
+    from mjx_iad.execution import Scene
+
+    view = (200.0, 30.0)
+    with (
+        Scene(drawer_rests_open, view) as obj,
+        Scene(two_link_model, view) as own,
+        Scene(two_link_model, view, center=obj.center) as twin,
+    ):
+        drawer = obj.model.body("link_0").id
+        assert obj.joint_value(drawer) > 0.1 and twin.joint_value(drawer) == 0.0  # rests open / closed
+        assert np.linalg.norm(own.eye - obj.eye) > 0.02  # about its own centre the camera moves
+        np.testing.assert_allclose(twin.eye, obj.eye, atol=1e-9)
+        np.testing.assert_allclose(twin.r_wc, obj.r_wc, atol=1e-9)
+        assert twin.match_joints(obj) == []
+        assert twin.joint_value(drawer) == pytest.approx(obj.joint_value(drawer))
+        # Same state, same camera: the same picture, body by body (the static bodies and the door).
+        assert np.mean(twin.frame.body != obj.frame.body) < 1e-3
+        both = np.isfinite(twin.frame.depth) & np.isfinite(obj.frame.depth)
+        assert np.max(np.abs(twin.frame.depth[both] - obj.frame.depth[both])) < 1e-3
+        # A value past the twin's limit is clamped to it, and named.
+        hi = twin.joint_range(drawer)[0][1]
+        obj.qpos[obj.model.jnt_qposadr[obj.primary_joint(drawer)]] = hi + 0.1
+        assert twin.match_joints(obj) == [obj.model.jnt(obj.primary_joint(drawer)).name]
+        assert twin.joint_value(drawer) == pytest.approx(hi)
+
+
+def test_oracle_on_an_object_that_rests_open_holds_the_part_it_targets(drawer_rests_open, tmp_path):
+    """On the cabinet whose drawer rests open, every oracle action on the (normal) door holds the door,
+    and with the true motion the door scores ~0: its twin moved it the same way. Before the twin took
+    the object's camera, the door's actions landed 0.1 m off, on the frame or nothing."""
+    import shutil
+
+    from converters.urdf import parse_urdf
+    from mjx_iad import evaluation
+    from mjx_iad.benchmark import part_rows
+
+    bench = tmp_path / "bench"
+    shutil.copytree(drawer_rests_open.parent, bench / "mjcf" / "pm_cab_t3")
+    shutil.copytree(TWO_LINK, bench / "objects" / "pm_cab")
+    shutil.copytree(drawer_rests_open.parent.parent / "urdf", bench / "objects" / "pm_cab_t3")
+    from converters.urdf2mjcf import convert
+
+    convert(TWO_LINK, bench / "mjcf" / "pm_cab")
+    parts = part_rows(parse_urdf(TWO_LINK / "mobility.urdf"))
+    record = {"part": "link_0", "type": "range_limited", "severity": 0.8, "params": {"end": "close"}}
+    rows = [_row("pm_cab", None, parts), _row("pm_cab_t3", record, parts)]
+    (bench / "manifest.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    cfg = evaluation.LoopConfig(method="oracle-anticipation", observed="true", figures=False)
+    evaluation.run_benchmark(bench, tmp_path / "out", cfg, split="all", progress=False, log=lambda m: None)
+    res = json.loads((tmp_path / "out" / "objects" / "pm_cab_t3.json").read_text())
+    door = [a for a in res["actions"] if a["target"] == "link_1"]
+    assert door and all(a["link"] == "link_1" for a in door), [a["link"] for a in door]
+    s = _scores(tmp_path / "out")
+    assert float(s[("pm_cab_t3", "link_1")]["score"]) < 0.01
+    assert float(s[("pm_cab_t3", "link_0")]["score"]) > 0.05  # the drawer that cannot close is flagged
+
+
 @pytest.mark.parametrize("anchor", ["planned", "tracked"])
 def test_tracked_anchor_follows_the_part_the_plan_lost(two_link_model, anchor):
     """A plan that anticipates no motion pulls the drawer twice at its S_0 point: the tracked anchor
