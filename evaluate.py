@@ -118,6 +118,14 @@ def _parser() -> argparse.ArgumentParser:
         "start's and still win (FlowConfig.hint_margin; default %(default)s = the config's)",
     )
     ap.add_argument(
+        "--icp-min-points",
+        type=int,
+        default=None,
+        help="fewest valid pixels of a part's tracked region for the depth refinement (ICP) of its observed "
+        "motion; a smaller region keeps the flow estimate (FlowConfig.icp_min_points; default "
+        "%(default)s = the config's)",
+    )
+    ap.add_argument(
         "--temperature",
         type=float,
         default=None,
@@ -210,6 +218,15 @@ def _parser() -> argparse.ArgumentParser:
         "(default LoopConfig.part_map)",
     )
     ap.add_argument(
+        "--region-border",
+        choices=("nearest", "dilate"),
+        default=None,
+        help="ours and the twin methods: the border of the region whose flow and depth measure a part's "
+        "motion (its S_0 points moved by its observed motion so far, projected and dilated by a pixel): "
+        "nearest = a border pixel belongs to the part only if no visible other cloud point lies nearer; "
+        "dilate = every border pixel, as before 2026-12-24 (default LoopConfig.region_border)",
+    )
+    ap.add_argument(
         "--twin-state",
         choices=("object", "own"),
         default=None,
@@ -297,6 +314,10 @@ def main(argv: list[str] | None = None) -> int:
     flow_config = FlowConfig()
     if args.hint_margin is not None:
         flow_config = dataclasses.replace(flow_config, hint_margin=args.hint_margin)
+    if args.icp_min_points is not None:
+        if args.icp_min_points < 3:
+            ap.error("--icp-min-points: a rigid fit needs at least 3 points")
+        flow_config = dataclasses.replace(flow_config, icp_min_points=args.icp_min_points)
     from mjx_iad.anticipation import AnticipationConfig
 
     chosen = {
@@ -326,7 +347,14 @@ def main(argv: list[str] | None = None) -> int:
                 flow_region=args.flow_region,
                 **{
                     k: getattr(args, k)
-                    for k in ("part_map", "action_anchor", "state_update", "mask_update", "twin_state")
+                    for k in (
+                        "part_map",
+                        "action_anchor",
+                        "state_update",
+                        "mask_update",
+                        "twin_state",
+                        "region_border",
+                    )
                     if getattr(args, k)
                 },
                 anticipated_start=not args.no_anticipated_start,

@@ -86,6 +86,11 @@ class LoopConfig:
     flow: FlowConfig = field(default_factory=FlowConfig)
     baseline: BaselineConfig = field(default_factory=BaselineConfig)  # A-E: budget and action sampling
     flow_region: str = "tracked"  # "tracked" (the part's points moved by its observed motion) | "moving"
+    # The tracked region's border (execution.region_mask): the part's projected points dilated by a
+    # pixel, where a border pixel goes to the nearest visible point of the cloud, the part's or
+    # another's ("nearest"), or to the part whatever lies nearer ("dilate", before the sixteenth
+    # session: a drawer front a few pixels tall was 40% frame and neighbour). The baselines keep "dilate".
+    region_border: str = "dilate"
     # The anticipated motion of each action is one more start of the observed-motion depth refinement:
     # ICP tests the normal hypothesis against the frames, and it is kept unless another start explains
     # frame 1's depth better by FlowConfig.hint_margin (docs/evaluation.md).
@@ -144,6 +149,7 @@ class LoopConfig:
         require_choice(self.state_update, ("predicted", "observed"), "LoopConfig.state_update", "update")
         require_choice(self.mask_update, ("predicted", "observed"), "LoopConfig.mask_update", "update")
         require_choice(self.twin_state, ("object", "own"), "--twin-state", "state")
+        require_choice(self.region_border, ("nearest", "dilate"), "--region-border", "border")
         # Options that read an executed action's observation before the next action is planned.
         for active, element, what, instead in (
             (
@@ -320,8 +326,12 @@ class _Observer:
     product of the motions between consecutive frames, each fitted in the region tracked so far.
     """
 
-    def __init__(self, scene, cfg: LoopConfig, points_c: np.ndarray):
+    def __init__(self, scene, cfg: LoopConfig, points_c: np.ndarray, others_c: np.ndarray | None = None):
+        """``points_c`` (N, 3): the part's points (camera frame) when its examination begins;
+        ``others_c`` (M, 3): the cloud's other points then, which keep the tracked region's border off
+        the neighbours (``LoopConfig.region_border``); None: the border is dilated."""
         self.scene, self.cfg, self.points = scene, cfg, points_c
+        self.others = others_c if cfg.region_border == "nearest" else None
         self.acc = np.eye(4)
 
     def __call__(self, action, anticipated: np.ndarray | None = None) -> np.ndarray:
@@ -354,7 +364,14 @@ class _Observer:
                 mask = None
                 if cfg.flow_region == "tracked":
                     acc = motion @ self.acc
-                    mask = region_mask(apply_transform(acc, self.points), before, scene.camera, dilate=1)
+                    mask = region_mask(
+                        apply_transform(acc, self.points),
+                        before,
+                        scene.camera,
+                        dilate=1,
+                        others_c=self.others,
+                        tolerance=cfg.left_behind_tolerance,
+                    )
                 anchor = apply_transform(motion, held)
                 estimate = flow.observed_motion(
                     before, after, scene.camera, mask, cfg.flow, anchor, reach, hints
@@ -431,7 +448,7 @@ def run_ours(prep: Prepared, plan, cfg: LoopConfig, executed: list[list[tuple]] 
         link = majority_link(scene, body[part.mask])
         points = _subset(part.start_xyz[part.mask], cfg.trajectory_points, prep.seed)
         if executed is None:
-            observer, pairs = _Observer(scene, cfg, points), []
+            observer, pairs = _Observer(scene, cfg, points, part.start_xyz[~part.mask]), []
             for step in part.steps:
                 position = step.position
                 if cfg.action_anchor == "tracked":
@@ -519,7 +536,8 @@ class ObservedStates:
         try:
             action = self.prep.scene.act(advance.position, advance.direction)
             region = _subset(advance.xyz[advance.mask], self.cfg.trajectory_points, self.prep.seed)
-            motion = _Observer(self.prep.scene, self.cfg, region)(action, advance.transform)
+            others = advance.xyz[~advance.mask]
+            motion = _Observer(self.prep.scene, self.cfg, region, others)(action, advance.transform)
         except Exception as e:  # noqa: BLE001 (any failure of this object's simulation or rendering)
             self.error = f"executing an action failed ({type(e).__name__}: {e})"
             return advance.xyz, advance.normal, True, advance.mask
@@ -688,7 +706,7 @@ def run_twin(prep: Prepared, twin, cfg: LoopConfig, nets=None) -> tuple[list[dic
         if not mask.any():
             continue  # not visible in S_0: not examined
         points = _subset(np.asarray(cloud.xyz)[mask].astype(np.float64), cfg.trajectory_points, prep.seed)
-        observer = _Observer(scene, cfg, points)
+        observer = _Observer(scene, cfg, points, np.asarray(cloud.xyz)[~mask].astype(np.float64))
         anticipated, observed, phases = [], [], []
         if cfg.twin_state == "object":
             twin.match_joints(scene)

@@ -370,14 +370,55 @@ def project_points(points_c: np.ndarray, camera: CameraConfig) -> np.ndarray:
     )
 
 
-def region_mask(points_c: np.ndarray, frame: Frame, camera: CameraConfig, dilate: int = 1) -> np.ndarray:
-    """(H, W) bool: object pixels of ``frame`` within ``dilate`` pixels of the projected points (N, 3)."""
+def region_mask(
+    points_c: np.ndarray,
+    frame: Frame,
+    camera: CameraConfig,
+    dilate: int = 1,
+    others_c: np.ndarray | None = None,
+    tolerance: float = 0.03,
+) -> np.ndarray:
+    """(H, W) bool: object pixels of ``frame`` within ``dilate`` pixels of the projected points (N, 3).
+
+    ``others_c`` (M, 3): points of the same cloud that are NOT the region's (camera frame, where the
+    frame shows them). A pixel of the dilated border then stays only if no visible other point projects
+    nearer to its centre than the region's nearest: the border is split between the region and its
+    neighbours instead of spilling onto them (a drawer front a few pixels tall, flush with its frame,
+    was 40% frame and neighbour drawer after a 1-pixel dilation). An other point is visible when the
+    frame's depth at its pixel is within ``tolerance`` metres of its z; a hidden one (the static
+    points behind a drawer pulled out over them) claims nothing. The pixels the region's own points
+    fall on are always kept.
+    """
     h, w = camera.height, camera.width
-    uv = np.floor(project_points(points_c, camera)).astype(np.int64)
+    uv = project_points(points_c, camera)  # (N, 2) continuous pixel coordinates
+    cell = np.floor(uv).astype(np.int64)
     mask = np.zeros((h, w), bool)
+    best = np.full((h, w), np.inf)  # squared distance from each pixel centre to its nearest region point
     for dy in range(-dilate, dilate + 1):
         for dx in range(-dilate, dilate + 1):
-            r, c = uv[:, 1] + dy, uv[:, 0] + dx
+            r, c = cell[:, 1] + dy, cell[:, 0] + dx
             ok = (r >= 0) & (r < h) & (c >= 0) & (c < w)
-            mask[r[ok], c[ok]] = True
+            r, c = r[ok], c[ok]
+            mask[r, c] = True
+            if others_c is not None:
+                d2 = (c + 0.5 - uv[ok, 0]) ** 2 + (r + 0.5 - uv[ok, 1]) ** 2
+                np.minimum.at(best, (r, c), d2)
+    if others_c is not None and len(others_c):
+        own = np.zeros((h, w), bool)
+        inside = (cell[:, 0] >= 0) & (cell[:, 0] < w) & (cell[:, 1] >= 0) & (cell[:, 1] < h)
+        own[cell[inside, 1], cell[inside, 0]] = True
+        ouv = project_points(others_c, camera)  # (M, 2)
+        ocell = np.floor(ouv).astype(np.int64)
+        oin = (ocell[:, 0] >= 0) & (ocell[:, 0] < w) & (ocell[:, 1] >= 0) & (ocell[:, 1] < h)
+        rr, cc = np.clip(ocell[:, 1], 0, h - 1), np.clip(ocell[:, 0], 0, w - 1)
+        visible = oin & (np.abs(frame.depth[rr, cc] - others_c[:, 2]) < tolerance)
+        ouv, ocell = ouv[visible], ocell[visible]
+        other = np.full((h, w), np.inf)
+        for dy in range(-dilate, dilate + 1):
+            for dx in range(-dilate, dilate + 1):
+                r, c = ocell[:, 1] + dy, ocell[:, 0] + dx
+                ok = (r >= 0) & (r < h) & (c >= 0) & (c < w)
+                d2 = (c[ok] + 0.5 - ouv[ok, 0]) ** 2 + (r[ok] + 0.5 - ouv[ok, 1]) ** 2
+                np.minimum.at(other, (r[ok], c[ok]), d2)
+        mask &= own | (best <= other)
     return mask & np.isfinite(frame.depth) & (frame.body >= 0)

@@ -1027,6 +1027,36 @@ def test_left_behind_keeps_moving_and_sliding_points_drops_static_ones():
     assert np.floor(project_points(points, camera)[:, 0]).tolist() == [10, 50]
 
 
+def test_region_border_goes_to_the_nearest_visible_point():
+    """A strip of part points on a wall at z = 5 m, its neighbours' points one column either side: the
+    dilated border spills onto them, the nearest rule stops at them; hidden neighbours claim nothing."""
+    from mjx_iad.execution import region_mask
+    from mjx_iad.observe.camera import CameraConfig
+    from mjx_iad.observe.render import Frame
+
+    camera = CameraConfig(height=32, width=32)
+    depth = np.full((32, 32), 5.0, np.float32)
+    frame = Frame(np.zeros((32, 32, 3), np.uint8), depth, np.ones((32, 32), np.int32), np.eye(3), np.zeros(3))
+
+    def pixel(col, row, z=5.0):  # the camera-frame point at depth z on a pixel's centre
+        return [(col + 0.5 - 16) * z / camera.focal, (row + 0.5 - 16) * z / camera.focal, z]
+
+    part = np.array([pixel(10, r) for r in range(8, 24)])  # column 10, rows 8-23
+    others = np.array([pixel(c, r) for r in range(32) for c in (9, 11)])  # columns 9 and 11
+    dilated = region_mask(part, frame, camera, dilate=1)
+    nearest = region_mask(part, frame, camera, dilate=1, others_c=others)
+    assert np.flatnonzero(dilated.any(axis=0)).tolist() == [9, 10, 11]
+    assert np.flatnonzero(nearest.any(axis=0)).tolist() == [10]
+    # The strip's ends grow by a pixel each (rows 7 and 24): no neighbour lies nearer (a tie keeps it).
+    assert nearest[7:25, 10].all() and nearest.sum() == 18
+    # Neighbours 0.5 m in front of what the frame shows are hidden behind nothing: they are not seen
+    # there, so they do not claim the border.
+    hidden = others.copy()
+    hidden[:, 2] = 4.5
+    hidden[:, :2] *= 4.5 / 5.0  # the same pixels
+    assert (region_mask(part, frame, camera, dilate=1, others_c=hidden) == dilated).all()
+
+
 def test_observed_mask_update_needs_the_observed_state_update():
     from converters.errors import InputError
     from mjx_iad import evaluation
