@@ -338,6 +338,28 @@ def test_a_hint_that_moves_the_held_point_past_the_reach_is_not_ruled_out(textur
         assert gated.start == "anticipated", gated.start
 
 
+def test_a_flow_fit_past_the_reach_without_depth_refinement_is_no_measurement(textureless_door):
+    """A region too small for ICP keeps the flow fit, unless that fit moves the held point farther
+    than the cup pulls (plus the margin): then the action is unmeasured (identity, moved False)."""
+    cfg = flow.FlowConfig(icp_min_points=10**9)  # no region is large enough: flow alone decides
+    for s in textureless_door[:1]:
+        f0, f1 = s["frames"]
+        mask, truth = s["true"].inliers, s["true"].transform
+        points0 = backproject(f0.depth, CAMERA)[mask]  # (K, 3)
+        held = points0[np.argmax(np.linalg.norm(points0 @ truth[:3, :3].T + truth[:3, 3] - points0, axis=1))]
+        free = flow.observed_motion(f0, f1, CAMERA, mask, cfg)
+        assert free.moved and free.refined_from == ""
+        shift = flow.anchor_displacement(free.transform, held)
+        assert shift > 0.05
+        within = flow.observed_motion(f0, f1, CAMERA, mask, cfg, anchor=held, reach=shift)
+        np.testing.assert_allclose(within.transform, free.transform)
+        assert within.moved
+        past = flow.observed_motion(
+            f0, f1, CAMERA, mask, cfg, anchor=held, reach=shift - cfg.reach_margin - 0.01
+        )
+        assert not past.moved and np.array_equal(past.transform, np.eye(4))
+
+
 def test_an_anticipated_hint_is_tested_against_the_frames_not_trusted(textureless_door):
     """The AD loop passes the anticipated motion as one more ICP start. A hint 3 degrees off the true
     turn wins over a flow estimate that ICP cannot repair (0.5 m off) and ends within 2 degrees / 1 cm

@@ -790,6 +790,15 @@ def _refined(
     """
     result = refine_motion(frame0, frame1, camera, region, motion.transform, cfg, anchor, reach, hints)
     if result is None:
+        # Too small a region for depth to test the flow fit: a fit that moves the held point farther
+        # than the cup pulls is no measurement either (RANSAC on ~20 correspondences of a drawer front
+        # seen head-on returned a 1.2 m motion for a 0.19 m pull), as the reach gate rules for ICP.
+        if (
+            anchor is not None
+            and motion.moved
+            and anchor_displacement(motion.transform, anchor) > reach + cfg.reach_margin
+        ):
+            return ObservedMotion(np.eye(4), np.zeros_like(region), motion.num_candidates, 0, False)
         return motion
     image = np.zeros(region.size, bool)
     image[result.pixels[result.support]] = True
