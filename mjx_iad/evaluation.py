@@ -90,7 +90,7 @@ class LoopConfig:
     # pixel, where a border pixel goes to the nearest visible point of the cloud, the part's or
     # another's ("nearest"), or to the part whatever lies nearer ("dilate", before the sixteenth
     # session: a drawer front a few pixels tall was 40% frame and neighbour). The baselines keep "dilate".
-    region_border: str = "dilate"
+    region_border: str = "nearest"
     # The anticipated motion of each action is one more start of the observed-motion depth refinement:
     # ICP tests the normal hypothesis against the frames, and it is kept unless another start explains
     # frame 1's depth better by FlowConfig.hint_margin (docs/evaluation.md).
