@@ -3,6 +3,8 @@ two-link cabinet against the true part motion from C MuJoCo and the cabinet's an
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax.numpy as jnp
 import mujoco
 import numpy as np
@@ -358,6 +360,33 @@ def test_a_flow_fit_past_the_reach_without_depth_refinement_is_no_measurement(te
             f0, f1, CAMERA, mask, cfg, anchor=held, reach=shift - cfg.reach_margin - 0.01
         )
         assert not past.moved and np.array_equal(past.transform, np.eye(4))
+
+
+def test_a_small_region_scores_its_starts_as_given(textureless_door):
+    """Below FlowConfig.icp_refine_points the starts are not moved by ICP (it diverges on a region of
+    a few dozen pixels): the hint wins as it was given, and no hinge start is tried."""
+    s = textureless_door[0]
+    f0, f1 = s["frames"]
+    truth = s["true"].transform
+    pixels = np.flatnonzero(s["true"].inliers)
+    small = np.zeros(s["true"].inliers.size, bool)
+    small[pixels[:: max(1, len(pixels) // 30)][:30]] = True
+    small = small.reshape(s["true"].inliers.shape)
+    off = truth.copy()
+    off[:3, 3] += [0.0, 0.0, 0.02]  # 2 cm off in depth: ICP moves it, scored as given it stays
+    cfg = flow.FlowConfig(icp_min_points=10, icp_refine_points=50)
+    result = flow.refine_motion(f0, f1, CAMERA, small, np.eye(4), cfg, hints=(("anticipated", off),))
+    assert result.start == "anticipated" and np.array_equal(result.transform, off)
+    refined = flow.refine_motion(
+        f0,
+        f1,
+        CAMERA,
+        small,
+        np.eye(4),
+        dataclasses.replace(cfg, icp_refine_points=10),
+        hints=(("anticipated", off),),
+    )
+    assert not np.array_equal(refined.transform, off)  # with ICP the start moves
 
 
 def test_an_anticipated_hint_is_tested_against_the_frames_not_trusted(textureless_door):
