@@ -88,7 +88,7 @@ class LoopConfig:
     flow_region: str = "tracked"  # "tracked" (the part's points moved by its observed motion) | "moving"
     # The tracked region's border (execution.region_mask): the part's projected points dilated by a
     # pixel, where a border pixel goes to the nearest visible point of the cloud, the part's or
-    # another's ("nearest"), or to the part whatever lies nearer ("dilate", before the sixteenth
+    # another's ("nearest"), or to the part whatever lies nearer ("dilate", before the fifteenth
     # session: a drawer front a few pixels tall was 40% frame and neighbour). The baselines keep "dilate".
     region_border: str = "nearest"
     # The anticipated motion of each action is one more start of the observed-motion depth refinement:
@@ -136,7 +136,7 @@ class LoopConfig:
     # object's joint values (Scene.match_joints), so that what earlier parts did differently (a
     # range-limited part that rests open, a flap an action moved on the object and not on the twin)
     # does not send the next part's actions, chosen on the twin's frame, to another part of the object;
-    # "own": the twin's own state, as it was left by the same actions (before the sixteenth session).
+    # "own": the twin's own state, as it was left by the same actions (before the fifteenth session).
     twin_state: str = "object"
     video: bool = False
     figures: bool = True
