@@ -370,6 +370,20 @@ def project_points(points_c: np.ndarray, camera: CameraConfig) -> np.ndarray:
     )
 
 
+def _splat(uv: np.ndarray, cell: np.ndarray, h: int, w: int, dilate: int) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels within ``dilate`` of the points at ``uv`` (N, 2; ``cell`` their floored pixels): (H, W)
+    bool, and (H, W) the squared distance from each pixel centre to its nearest such point (inf)."""
+    covered, nearest = np.zeros((h, w), bool), np.full((h, w), np.inf)
+    for dy in range(-dilate, dilate + 1):
+        for dx in range(-dilate, dilate + 1):
+            r, c = cell[:, 1] + dy, cell[:, 0] + dx
+            ok = (r >= 0) & (r < h) & (c >= 0) & (c < w)
+            r, c = r[ok], c[ok]
+            covered[r, c] = True
+            np.minimum.at(nearest, (r, c), (c + 0.5 - uv[ok, 0]) ** 2 + (r + 0.5 - uv[ok, 1]) ** 2)
+    return covered, nearest
+
+
 def region_mask(
     points_c: np.ndarray,
     frame: Frame,
@@ -392,17 +406,7 @@ def region_mask(
     h, w = camera.height, camera.width
     uv = project_points(points_c, camera)  # (N, 2) continuous pixel coordinates
     cell = np.floor(uv).astype(np.int64)
-    mask = np.zeros((h, w), bool)
-    best = np.full((h, w), np.inf)  # squared distance from each pixel centre to its nearest region point
-    for dy in range(-dilate, dilate + 1):
-        for dx in range(-dilate, dilate + 1):
-            r, c = cell[:, 1] + dy, cell[:, 0] + dx
-            ok = (r >= 0) & (r < h) & (c >= 0) & (c < w)
-            r, c = r[ok], c[ok]
-            mask[r, c] = True
-            if others_c is not None:
-                d2 = (c + 0.5 - uv[ok, 0]) ** 2 + (r + 0.5 - uv[ok, 1]) ** 2
-                np.minimum.at(best, (r, c), d2)
+    mask, best = _splat(uv, cell, h, w, dilate)  # best: squared distance to the nearest region point
     if others_c is not None and len(others_c):
         own = np.zeros((h, w), bool)
         inside = (cell[:, 0] >= 0) & (cell[:, 0] < w) & (cell[:, 1] >= 0) & (cell[:, 1] < h)
@@ -412,13 +416,6 @@ def region_mask(
         oin = (ocell[:, 0] >= 0) & (ocell[:, 0] < w) & (ocell[:, 1] >= 0) & (ocell[:, 1] < h)
         rr, cc = np.clip(ocell[:, 1], 0, h - 1), np.clip(ocell[:, 0], 0, w - 1)
         visible = oin & (np.abs(frame.depth[rr, cc] - others_c[:, 2]) < tolerance)
-        ouv, ocell = ouv[visible], ocell[visible]
-        other = np.full((h, w), np.inf)
-        for dy in range(-dilate, dilate + 1):
-            for dx in range(-dilate, dilate + 1):
-                r, c = ocell[:, 1] + dy, ocell[:, 0] + dx
-                ok = (r >= 0) & (r < h) & (c >= 0) & (c < w)
-                d2 = (c[ok] + 0.5 - ouv[ok, 0]) ** 2 + (r[ok] + 0.5 - ouv[ok, 1]) ** 2
-                np.minimum.at(other, (r[ok], c[ok]), d2)
+        _, other = _splat(ouv[visible], ocell[visible], h, w, dilate)
         mask &= own | (best <= other)
     return mask & np.isfinite(frame.depth) & (frame.body >= 0)
