@@ -488,21 +488,14 @@ def left_behind(
     moved. A surface moving within its own plane (a drawer front sliding sideways) agrees at both
     and stays in the mask; a point the moved part now hides agrees at neither and stays too.
     """
-    from mjx_iad.execution import project_points
+    from mjx_iad.execution import shown_at
     from mjx_iad.geometry import apply_transform
 
     moved = apply_transform(motion, points_c)  # (N, 3)
-    h, w = frame_after.depth.shape
-
-    def agrees(q):  # (N, 3) -> (N,) bool
-        uv = np.floor(project_points(q, camera)).astype(np.int64)
-        inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
-        r, c = np.clip(uv[:, 1], 0, h - 1), np.clip(uv[:, 0], 0, w - 1)
-        obj = inside & (frame_after.body[r, c] >= 0)
-        return obj & (np.abs(frame_after.depth[r, c] - q[:, 2]) < tolerance)
-
+    here = shown_at(points_c, frame_after, camera, tolerance)  # (N,) it agrees where it was
+    there = shown_at(moved, frame_after, camera, tolerance)  # (N,) and where the motion took it
     shift = np.linalg.norm(moved - points_c, axis=-1)
-    return agrees(points_c) & ~agrees(moved) & (shift > tolerance)
+    return here & ~there & (shift > tolerance)
 
 
 class ObservedStates:

@@ -370,6 +370,21 @@ def project_points(points_c: np.ndarray, camera: CameraConfig) -> np.ndarray:
     )
 
 
+def shown_at(points_c: np.ndarray, frame: Frame, camera: CameraConfig, tolerance: float) -> np.ndarray:
+    """(N,) bool: the frame shows each camera-frame point (N, 3) where it is.
+
+    True where the point projects inside the image onto an object pixel (``frame.body >= 0``) whose
+    depth (camera z, metres) is within ``tolerance`` of the point's z. A point hidden behind another
+    surface, or where the object no longer is, is not shown. One visibility test for the tracked
+    region's border (:func:`region_mask`) and the mask correction (``evaluation.left_behind``).
+    """
+    h, w = frame.depth.shape
+    cell = np.floor(project_points(points_c, camera)).astype(np.int64)  # (N, 2)
+    inside = (cell[:, 0] >= 0) & (cell[:, 0] < w) & (cell[:, 1] >= 0) & (cell[:, 1] < h)
+    r, c = np.clip(cell[:, 1], 0, h - 1), np.clip(cell[:, 0], 0, w - 1)
+    return inside & (frame.body[r, c] >= 0) & (np.abs(frame.depth[r, c] - points_c[:, 2]) < tolerance)
+
+
 def _splat(uv: np.ndarray, cell: np.ndarray, h: int, w: int, dilate: int) -> tuple[np.ndarray, np.ndarray]:
     """Pixels within ``dilate`` of the points at ``uv`` (N, 2; ``cell`` their floored pixels): (H, W)
     bool, and (H, W) the squared distance from each pixel centre to its nearest such point (inf)."""
@@ -398,8 +413,8 @@ def region_mask(
     frame shows them). A pixel of the dilated border then stays only if no visible other point projects
     nearer to its centre than the region's nearest: the border is split between the region and its
     neighbours instead of spilling onto them (a drawer front a few pixels tall, flush with its frame,
-    was 40% frame and neighbour drawer after a 1-pixel dilation). An other point is visible when the
-    frame's depth at its pixel is within ``tolerance`` metres of its z; a hidden one (the static
+    was 40% frame and neighbour drawer after a 1-pixel dilation). An other point is visible where the
+    frame shows it (:func:`shown_at`, within ``tolerance`` metres); a hidden one (the static
     points behind a drawer pulled out over them) claims nothing. The pixels the region's own points
     fall on are always kept.
     """
@@ -412,10 +427,7 @@ def region_mask(
         inside = (cell[:, 0] >= 0) & (cell[:, 0] < w) & (cell[:, 1] >= 0) & (cell[:, 1] < h)
         own[cell[inside, 1], cell[inside, 0]] = True
         ouv = project_points(others_c, camera)  # (M, 2)
-        ocell = np.floor(ouv).astype(np.int64)
-        oin = (ocell[:, 0] >= 0) & (ocell[:, 0] < w) & (ocell[:, 1] >= 0) & (ocell[:, 1] < h)
-        rr, cc = np.clip(ocell[:, 1], 0, h - 1), np.clip(ocell[:, 0], 0, w - 1)
-        visible = oin & (np.abs(frame.depth[rr, cc] - others_c[:, 2]) < tolerance)
-        _, other = _splat(ouv[visible], ocell[visible], h, w, dilate)
+        visible = shown_at(others_c, frame, camera, tolerance)  # (M,)
+        _, other = _splat(ouv[visible], np.floor(ouv[visible]).astype(np.int64), h, w, dilate)
         mask &= own | (best <= other)
     return mask & np.isfinite(frame.depth) & (frame.body >= 0)
