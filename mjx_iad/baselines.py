@@ -275,15 +275,16 @@ def run_baseline(
     links = [p["link"] for p in prep.row["parts"]]
     directions = fibonacci_sphere(bcfg.directions) @ _random_rotation(prep.seed).T
     n_points = nets.points(next(iter(nets.bundles)))
-    frame_scores: dict[str, float] = {}
+    frames: list[dict[str, float]] = []  # A-C: per rendered frame (S_0 first) the score of each part it shows
     counts: dict[str, int] = {}
     tracks: dict[str, dict] = {}  # link -> points, observer, anticipated, observed (D, E)
     actions = []
 
     def classify(step_seed: int):
         cloud = scene.cloud(nets.points("classifier"), step_seed)
-        for link, s in classifier_part_scores(nets, scene, cloud, links).items():
-            frame_scores[link] = max(frame_scores.get(link, 0.0), s)
+        frames.append(
+            {link: float(s) for link, s in classifier_part_scores(nets, scene, cloud, links).items()}
+        )
 
     if test == "classifier":
         classify(prep.seed)
@@ -345,14 +346,22 @@ def run_baseline(
     parts = []
     max_steps = cfg.anticipation.max_steps
     if test == "classifier":
-        for link, s in frame_scores.items():
+        for link in dict.fromkeys(k for frame in frames for k in frame):
+            shown = [frame.get(link) for frame in frames]  # None where the frame does not show the part
+            # The score after k steps per part: the maximum over S_0 and the frames after the object's
+            # first k * len(links) actions, the budget that k steps per part grant.
+            by_steps = [
+                max((v for v in shown[: 1 + k * len(links)] if v is not None), default=0.0)
+                for k in range(1, max_steps + 1)
+            ]
             parts.append(
                 {
                     "link": link,
                     "steps": counts.get(link, 0),
-                    "score": s,
-                    "score_relative": s,
-                    "score_by_steps": [s] * max_steps,
+                    "score": max(v for v in shown if v is not None),
+                    "score_relative": max(v for v in shown if v is not None),
+                    "score_by_steps": by_steps,
+                    "frame_scores": shown,
                     "mask_points": 0,
                 }
             )

@@ -114,6 +114,12 @@ def test_every_baseline_scores_every_part(method, cabinet_bench, networks, tmp_p
             assert part["link"] in ("link_0", "link_1") and np.isfinite(part["score"])
         if method in ("A", "B", "C"):  # the classifier sees every visible part in S_0
             assert all(p["examined"] for p in res["parts"])
+            for part in res["predicted_parts"]:  # S_0, then a frame after each of the 2 * 2 actions
+                shown = part["frame_scores"]
+                assert len(shown) == 1 + len(res["actions"])
+                for k, s in enumerate(part["score_by_steps"], start=1):  # k steps per part: 2 * k actions
+                    assert s == max((v for v in shown[: 1 + 2 * k] if v is not None), default=0.0)
+                assert part["score"] == part["score_by_steps"][-1]
     run = json.loads((tmp_path / "run.json").read_text())
     assert "where2act" in run["checkpoint"] or method in ("A", "B")
 
