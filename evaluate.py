@@ -126,6 +126,14 @@ def _parser() -> argparse.ArgumentParser:
         "%(default)s = the config's)",
     )
     ap.add_argument(
+        "--icp-slant-floor",
+        type=float,
+        default=None,
+        help="the depth refinement's association gate widens by 1 / |cos incidence|, floored at this, for "
+        "surfaces seen at a grazing angle (a laptop lid turned nearly edge-on); 1 = no widening, in (0, 1] "
+        "(FlowConfig.icp_slant_floor; default %(default)s = the config's)",
+    )
+    ap.add_argument(
         "--temperature",
         type=float,
         default=None,
@@ -318,6 +326,10 @@ def main(argv: list[str] | None = None) -> int:
         if args.icp_min_points < 3:
             ap.error("--icp-min-points: a rigid fit needs at least 3 points")
         flow_config = dataclasses.replace(flow_config, icp_min_points=args.icp_min_points)
+    if args.icp_slant_floor is not None:
+        if not 0.0 < args.icp_slant_floor <= 1.0:
+            ap.error("--icp-slant-floor: a floor of |cos incidence| lies in (0, 1]")
+        flow_config = dataclasses.replace(flow_config, icp_slant_floor=args.icp_slant_floor)
     from mjx_iad.anticipation import AnticipationConfig
 
     chosen = {

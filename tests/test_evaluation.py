@@ -824,6 +824,9 @@ def test_cli_help_lists_every_flag(capsys):
         "--action-anchor",
         "--state-update",
         "--mask-update",
+        "--hint-margin",
+        "--icp-min-points",
+        "--icp-slant-floor",
     ):
         assert flag in text
 
@@ -839,6 +842,9 @@ def test_cli_help_lists_every_flag(capsys):
         ["--part-memory", "intersection"],
         ["--probe-radius", "-0.1"],
         ["--max-probes", "-1"],
+        ["--icp-min-points", "2"],
+        ["--icp-slant-floor", "0"],
+        ["--icp-slant-floor", "1.5"],
     ],
 )
 def test_cli_refuses_bad_anticipation_values(args, tmp_path, capsys):
