@@ -116,8 +116,11 @@ class FlowConfig:
     # 79.6 -> 83.7 / 79.0: Kettle, Microwave, WashingMachine), so it is off (= icp_min_points).
     icp_refine_points: int = 20
     # The association gate widens by 1 / |cos incidence| (floored at this) for surfaces seen at a grazing
-    # angle; 1.0: no widening (the default, as measured in docs/evaluation.md). On the paper benchmark,
-    # oracle + flow: 82.8 / 76.0 at 1.0, 84.4 / 75.7 at 0.2 (Laptop 56 -> 72).
+    # angle: a lid seen nearly edge-on steps by footprint / cos per pixel. 1.0: no widening. Oracle + flow
+    # on the paper benchmark (docs/evaluation.md, sixteenth session): 84.3 / 79.6 at 1.0, 85.7 / 79.3 at
+    # 0.5, 86.5 / 78.8 at 0.2 (Laptop 56 -> 73; one washing machine's anomalous door lost). Off by
+    # default: at 0.2 a hint of the reversed turn, refined, beats a correct flow start on the textureless
+    # door of tests/test_observed_motion.py and ends 2.8 cm off.
     icp_slant_floor: float = 1.0
     # Colour consistency of ICP pairs: a pair whose chromaticities (rgb / (r + g + b), invariant to
     # the shading change of a turned surface) differ by more than this (L2) is no pair: depth alone
