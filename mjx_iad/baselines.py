@@ -354,12 +354,13 @@ def run_baseline(
                 max((v for v in shown[: 1 + k * len(links)] if v is not None), default=0.0)
                 for k in range(1, max_steps + 1)
             ]
+            score = max(v for v in shown if v is not None)  # the part is shown in one frame at least
             parts.append(
                 {
                     "link": link,
                     "steps": counts.get(link, 0),
-                    "score": max(v for v in shown if v is not None),
-                    "score_relative": max(v for v in shown if v is not None),
+                    "score": score,
+                    "score_relative": score,
                     "score_by_steps": by_steps,
                     "frame_scores": shown,
                     "mask_points": 0,
