@@ -25,6 +25,9 @@ predicted parts are the ground-truth parts) and prints, per run folder given:
   of steps anticipated to move more than 2 cm (motion anticipated past a stop), and what those
   actions held (a static body, nothing near the point, another part, the part with the cup detaching,
   the part at an end state, the part);
+- **unexamined** ground-truth parts, by cause: hidden in S_0, swallowed by a mask mapped elsewhere (the
+  part memory then marks them examined), or unreached (runs from the seventeenth session on, which
+  record each mask's points per link);
 - the same AUROC with the predicted parts mapped by the body their actions held (``evaluate.py
   --part-map held``), recomputed from the recorded actions without rerunning;
 - an **anticipation-free reference** on the same actions and observations: each examined part
@@ -225,6 +228,40 @@ def step_agreement(results: list[dict], moved: float = MOVED_STEP, still: float 
     }
 
 
+SWALLOWED = 0.5  # share of a part's S_0 points inside one predicted part's mask that hides it
+
+
+def unexamined(results: list[dict], swallowed: float = SWALLOWED) -> dict | None:
+    """Why the ground-truth movable parts that no predicted part was mapped to were missed.
+
+    Each such part is "hidden" (none of its points is in the S_0 cloud: shut inside or behind the
+    object), "swallowed" (one predicted part's mask, mapped to another link or voted static, holds at
+    least ``swallowed`` of its S_0 points, so the part memory marked it examined with that part), or
+    "unreached" (in view, in no such mask: the plan stopped or spent its parts elsewhere). Counts for
+    all parts and for the anomalous ones; None for runs recorded before ``cloud_links`` and
+    ``mask_links`` (seventeenth session).
+    """
+    counts = {kind: [0, 0] for kind in ("hidden", "swallowed", "unreached")}
+    recorded = False
+    for res in results:
+        if "cloud_links" not in res or any("mask_links" not in p for p in res["predicted_parts"]):
+            continue
+        recorded = True
+        mapped = {p["link"] for p in res["predicted_parts"]}
+        for gt in res["parts"]:
+            link = gt["part"]
+            if link in mapped:
+                continue
+            shown = res["cloud_links"].get(link, 0)
+            inside = max((p["mask_links"].get(link, 0) for p in res["predicted_parts"]), default=0)
+            kind = "hidden" if shown == 0 else "swallowed" if inside >= swallowed * shown else "unreached"
+            counts[kind][0] += 1
+            counts[kind][1] += int(gt["label"])
+    if not recorded:
+        return None
+    return {kind: {"parts": n, "anomalous": a} for kind, (n, a) in counts.items()}
+
+
 HELD = ("static", "void", "other", "detached", "end_state", "part")
 
 
@@ -316,6 +353,7 @@ def report(results: list[dict]) -> dict:
         "travel_normal": {"anticipated": median(travel[0][0]), "observed": median(travel[0][1])},
         "travel_anomalous": {"anticipated": median(travel[1][0]), "observed": median(travel[1][1])},
         "steps_normal": step_agreement(results),
+        "unexamined": unexamined(results),
     }
 
 
@@ -340,6 +378,12 @@ def _print(run: str, r: dict) -> None:
         f"{r['steps_per_part']:.0f} actions each (median), {r['probes']} of them probes; stops "
         f"{r['stop_reasons']}"
     )
+    if r["unexamined"] is not None:
+        print(
+            "  parts no predicted part was mapped to (all / anomalous): "
+            + "; ".join(f"{kind} {v['parts']} / {v['anomalous']}" for kind, v in r["unexamined"].items())
+            + f" (swallowed: >= {SWALLOWED:.0%} of its S_0 points in one mask mapped elsewhere)"
+        )
     print(
         f"  actions: {r['actions']}; void {100 * r['void']:.0f}%, static body {100 * r['static']:.0f}%, "
         f"movable part {100 * r['held']:.0f}% (of which moved {100 * r['held_moved']:.0f}%)"

@@ -421,6 +421,13 @@ def majority_link(scene, body_index: np.ndarray) -> str | None:
     return best or None
 
 
+def link_counts(scene, body_index: np.ndarray) -> dict[str, int]:
+    """Cloud points per movable-part link of these cloud body indices; static bodies under "" (JSON keys)."""
+    from collections import Counter
+
+    return dict(sorted(Counter(x or "" for x in _link_of_body(scene, body_index)).items()))
+
+
 def held_link(held: list[str | None]) -> str | None:
     """The movable link most of a part's actions held (None: none held one); ties go to the first held."""
     from collections import Counter
@@ -468,6 +475,7 @@ def run_ours(prep: Prepared, plan, cfg: LoopConfig, executed: list[list[tuple]] 
             "steps": len(part.steps),
             "phases": [s.phase for s in part.steps],
             "mask_points": int(part.mask.sum()),
+            "mask_links": link_counts(scene, body[part.mask]),
             "trajectory": _trajectory_record(points, anticipated, observed),
         }
         rec.update(_score_part(points, anticipated, observed, cfg.anticipation.max_steps))
@@ -753,6 +761,7 @@ def run_twin(prep: Prepared, twin, cfg: LoopConfig, nets=None) -> tuple[list[dic
             "steps": len(anticipated),
             "phases": phases,
             "mask_points": int(mask.sum()),
+            "mask_links": {link: int(mask.sum())},
             "trajectory": _trajectory_record(points, np.stack(anticipated), np.stack(observed)),
         }
         rec.update(_score_part(points, np.stack(anticipated), np.stack(observed), tol.max_steps))
@@ -819,6 +828,7 @@ def finish(
         "seconds": seconds,
         "seconds_prepare": prep.seconds_prepare,
         "view": [prep.scene.azimuth, prep.scene.altitude],
+        "cloud_links": link_counts(prep.scene, np.asarray(prep.cloud.body)),
         "parts": part_rows(prep, parts, psr, cfg.anticipation.max_steps),
         "predicted_parts": parts,
         "actions": actions,

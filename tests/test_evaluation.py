@@ -920,6 +920,37 @@ def test_loop_report_step_agreement_by_hand():
     assert st["past_stop_held"]["static"] == 1.0  # ... because the second pull held the static body
 
 
+def test_loop_report_unexamined_causes_by_hand():
+    """The two-link failure of the seventeenth session: a mask mapped to the door holds 116 of the
+    drawer's 130 points (swallowed); a hidden part has no S_0 point; an in-view part in no mask is
+    unreached; a mapped part is not counted; a run without the records reports None."""
+    sys.path.insert(0, str(ROOT / "bench"))
+    import loop_report
+
+    res = {
+        "cloud_links": {"": 203, "door": 179, "drawer": 130, "knob": 12},
+        "parts": [
+            {"part": "door", "label": 0},
+            {"part": "drawer", "label": 1},
+            {"part": "knob", "label": 0},
+            {"part": "lid", "label": 1},
+        ],
+        "predicted_parts": [
+            {"link": "door", "mask_links": {"": 17, "door": 171, "drawer": 116}},
+            {"link": None, "mask_links": {"": 119, "knob": 5}},  # 5 of 12 < half: not swallowed
+        ],
+    }
+    out = loop_report.unexamined([res])
+    assert out == {  # dict equality ignores order
+        "hidden": {"parts": 1, "anomalous": 1},
+        "swallowed": {"parts": 1, "anomalous": 1},
+        "unreached": {"parts": 1, "anomalous": 0},
+    }
+    assert loop_report.unexamined([res], swallowed=0.95)["swallowed"]["parts"] == 0  # 116 / 130 = 0.89
+    old = {k: v for k, v in res.items() if k != "cloud_links"}
+    assert loop_report.unexamined([old]) is None
+
+
 def test_coverage_ceiling_against_sklearn():
     """The coverage ceiling (scoring.coverage_ceiling, as summary.json and bench/loop_report.py report
     it): examined anomalous parts above every normal one, the unexamined tied in the middle; its AUROC
