@@ -238,10 +238,12 @@ def unexamined(results: list[dict], swallowed: float = SWALLOWED) -> dict | None
     object), "swallowed" (one predicted part's mask, mapped to another link or voted static, holds at
     least ``swallowed`` of its S_0 points, so the part memory marked it examined with that part), or
     "unreached" (in view, in no such mask: the plan stopped or spent its parts elsewhere). Counts for
-    all parts and for the anomalous ones; None for runs recorded before ``cloud_links`` and
-    ``mask_links`` (seventeenth session).
+    all parts and for the anomalous ones, and how many of the swallowed ones a mask voted static holds
+    (``by_static``); None for runs recorded before ``cloud_links`` and ``mask_links`` (seventeenth
+    session).
     """
     counts = {kind: [0, 0] for kind in ("hidden", "swallowed", "unreached")}
+    by_static = 0
     recorded = False
     for res in results:
         if "cloud_links" not in res or any("mask_links" not in p for p in res["predicted_parts"]):
@@ -253,13 +255,17 @@ def unexamined(results: list[dict], swallowed: float = SWALLOWED) -> dict | None
             if link in mapped:
                 continue
             shown = res["cloud_links"].get(link, 0)
-            inside = max((p["mask_links"].get(link, 0) for p in res["predicted_parts"]), default=0)
+            holder = max(res["predicted_parts"], key=lambda p: p["mask_links"].get(link, 0), default=None)
+            inside = holder["mask_links"].get(link, 0) if holder else 0
             kind = "hidden" if shown == 0 else "swallowed" if inside >= swallowed * shown else "unreached"
             counts[kind][0] += 1
             counts[kind][1] += int(gt["label"])
+            by_static += kind == "swallowed" and holder["link"] is None
     if not recorded:
         return None
-    return {kind: {"parts": n, "anomalous": a} for kind, (n, a) in counts.items()}
+    out = {kind: {"parts": n, "anomalous": a} for kind, (n, a) in counts.items()}
+    out["swallowed"]["by_static"] = by_static
+    return out
 
 
 HELD = ("static", "void", "other", "detached", "end_state", "part")
@@ -382,7 +388,8 @@ def _print(run: str, r: dict) -> None:
         print(
             "  parts no predicted part was mapped to (all / anomalous): "
             + "; ".join(f"{kind} {v['parts']} / {v['anomalous']}" for kind, v in r["unexamined"].items())
-            + f" (swallowed: >= {SWALLOWED:.0%} of its S_0 points in one mask mapped elsewhere)"
+            + f" (swallowed: >= {SWALLOWED:.0%} of its S_0 points in one mask mapped elsewhere; "
+            f"{r['unexamined']['swallowed']['by_static']} of them by masks voted static)"
         )
     print(
         f"  actions: {r['actions']}; void {100 * r['void']:.0f}%, static body {100 * r['static']:.0f}%, "
