@@ -946,8 +946,11 @@ def test_loop_report_unexamined_causes_by_hand():
         "swallowed": {"parts": 1, "anomalous": 1, "by_static": 0},  # the door's mask holds it
         "unreached": {"parts": 1, "anomalous": 0},
     }
-    res["predicted_parts"][0]["link"] = None  # the same mask voted static: it swallows the door too
-    assert loop_report.unexamined([res])["swallowed"] == {"parts": 2, "anomalous": 1, "by_static": 2}
+    static = dict(
+        res, predicted_parts=[dict(res["predicted_parts"][0], link=None), res["predicted_parts"][1]]
+    )
+    # the same mask voted static: it swallows the door too
+    assert loop_report.unexamined([static])["swallowed"] == {"parts": 2, "anomalous": 1, "by_static": 2}
     assert loop_report.unexamined([res], swallowed=0.95)["swallowed"]["parts"] == 0  # 116 / 130 = 0.89
     old = {k: v for k, v in res.items() if k != "cloud_links"}
     assert loop_report.unexamined([old]) is None
