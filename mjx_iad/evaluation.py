@@ -411,21 +411,22 @@ def _link_of_body(scene, body_index: np.ndarray) -> list[str | None]:
     return out
 
 
-def majority_link(scene, body_index: np.ndarray) -> str | None:
-    """The movable part most of these cloud points show (None if most are static)."""
-    links = _link_of_body(scene, body_index)
-    if not links:
-        return None
-    values, counts = np.unique(np.array([x or "" for x in links], dtype=object), return_counts=True)
-    best = values[np.argmax(counts)]
-    return best or None
-
-
 def link_counts(scene, body_index: np.ndarray) -> dict[str, int]:
     """Cloud points per movable-part link of these cloud body indices; static bodies under "" (JSON keys)."""
     from collections import Counter
 
     return dict(sorted(Counter(x or "" for x in _link_of_body(scene, body_index)).items()))
+
+
+def _majority(counts: dict[str, int]) -> str | None:
+    """The link of :func:`link_counts` with the most points (the first in sorted order on a tie; None:
+    no points, or a static majority)."""
+    return (max(counts, key=counts.get) or None) if counts else None
+
+
+def majority_link(scene, body_index: np.ndarray) -> str | None:
+    """The movable part most of these cloud points show (None if most are static)."""
+    return _majority(link_counts(scene, body_index))
 
 
 def held_link(held: list[str | None]) -> str | None:
@@ -452,7 +453,8 @@ def run_ours(prep: Prepared, plan, cfg: LoopConfig, executed: list[list[tuple]] 
     body = np.asarray(cloud.body)
     parts, actions = [], []
     for index, part in enumerate(plan.parts):
-        link = majority_link(scene, body[part.mask])
+        mask_links = link_counts(scene, body[part.mask])
+        link = _majority(mask_links)
         points = _subset(part.start_xyz[part.mask], cfg.trajectory_points, prep.seed)
         if executed is None:
             observer, pairs = _Observer(scene, cfg, points, part.start_xyz[~part.mask]), []
@@ -475,7 +477,7 @@ def run_ours(prep: Prepared, plan, cfg: LoopConfig, executed: list[list[tuple]] 
             "steps": len(part.steps),
             "phases": [s.phase for s in part.steps],
             "mask_points": int(part.mask.sum()),
-            "mask_links": link_counts(scene, body[part.mask]),
+            "mask_links": mask_links,
             "trajectory": _trajectory_record(points, anticipated, observed),
         }
         rec.update(_score_part(points, anticipated, observed, cfg.anticipation.max_steps))
