@@ -118,6 +118,21 @@ def _parser() -> argparse.ArgumentParser:
         "start's and still win (FlowConfig.hint_margin; default %(default)s = the config's)",
     )
     ap.add_argument(
+        "--hint-trust",
+        type=float,
+        default=None,
+        help="metres: the depth refinement may move the anticipated start's region points at most this far "
+        "from where the anticipation puts them and keep it the anticipated start (FlowConfig.hint_trust); "
+        "0 or less: no trust region, the refinement of any start (default %(default)s = the config's)",
+    )
+    ap.add_argument(
+        "--hint-trust-fraction",
+        type=float,
+        default=None,
+        help="widens --hint-trust to this share of the farthest the anticipated motion moves a region point "
+        "(FlowConfig.hint_trust_fraction; default %(default)s = the config's)",
+    )
+    ap.add_argument(
         "--icp-min-points",
         type=int,
         default=None,
@@ -322,6 +337,10 @@ def main(argv: list[str] | None = None) -> int:
     flow_config = FlowConfig()
     if args.hint_margin is not None:
         flow_config = dataclasses.replace(flow_config, hint_margin=args.hint_margin)
+    if args.hint_trust is not None:
+        flow_config = dataclasses.replace(flow_config, hint_trust=args.hint_trust if args.hint_trust > 0 else None)
+    if args.hint_trust_fraction is not None:
+        flow_config = dataclasses.replace(flow_config, hint_trust_fraction=args.hint_trust_fraction)
     if args.icp_min_points is not None:
         if args.icp_min_points < 3:
             ap.error("--icp-min-points: a rigid fit needs at least 3 points")

@@ -93,6 +93,14 @@ class FlowConfig:
     # hypothesis is kept unless the frames favour another start by that much. Measured on the paper
     # benchmark (docs/evaluation.md): oracle + flow 79.7 / 74.2 AUROC at -0.1, 82.8 / 76.0 at 0.3.
     hint_margin: float = 0.3
+    # How far ICP may take a hint and keep it the hint: the hint's result is its lowest-cost iterate
+    # that moves no region point farther from where the hint puts it than max(hint_trust metres,
+    # hint_trust_fraction x the farthest the hint moves a region point). Beyond it the iterate is no
+    # longer the hypothesis the margin favours: on a flat, textureless region ICP slides a hint along
+    # the face (a phone key's 9 mm press refined into a 4 cm slide that then won by the margin, and the
+    # part's track was lost; eighteenth session). None: no trust region (the refinement of any start).
+    hint_trust: float | None = 0.005
+    hint_trust_fraction: float = 0.25
     icp_points: int = 2000  # frame-0 region points the ICP moves (seeded subset of the region's pixels)
     icp_iterations: int = 20  # Gauss-Newton steps per start (fewer when a step moves < 1e-5 m)
     # Association gate in pixel footprints (z / focal at each point, as inlier_pixels): a pair farther
@@ -558,6 +566,7 @@ def refine_icp(
     initial: np.ndarray,
     cfg: FlowConfig = FlowConfig(),
     src_chroma: np.ndarray | None = None,
+    trust: float | None = None,
 ) -> IcpResult:
     """Robust point-to-plane ICP of frame-0 points ``src`` (K, 3) against frame 1, from ``initial``.
 
@@ -567,10 +576,13 @@ def refine_icp(
     steps, fewer once a step at the final gate moves every point by < 1e-5 m. Gauss-Newton on a
     robust, re-associated objective need not lower the cost every step (weakly constrained directions,
     normals at edges), so the iterate of lowest :func:`_association_cost` at the final gate is
-    returned, the start included.
+    returned, the start included. With ``trust`` (metres) only iterates that move no point of ``src``
+    farther than that from where ``initial`` puts it are kept (the start always is): a local
+    refinement of a hypothesis (``FlowConfig.hint_trust``).
     """
     last = cfg.icp_gate[1]
     transform = np.array(initial, np.float64)
+    start_points = geometry.apply_transform(transform, src) if trust is not None else None  # (K, 3)
     best = None
     for it in range(cfg.icp_iterations + 1):
         gate = _gate(it, cfg)
@@ -578,7 +590,8 @@ def refine_icp(
         # This iterate's cost at the final gate, from the same projection.
         tight = dict(pairs, ok=pairs["ok"] & (pairs["gap"] <= last * pairs["gap_scale"]))
         cost = _association_cost(tight, last)
-        if best is None or cost < best.cost:
+        trusted = trust is None or best is None or _farthest(pairs["moved"], start_points) <= trust
+        if best is None or (trusted and cost < best.cost):
             best = IcpResult(transform, cost, tight["ok"], it)
         step = None if it == cfg.icp_iterations else _gauss_newton_step(pairs, cfg)
         if step is None:
@@ -588,6 +601,18 @@ def refine_icp(
         if it >= cfg.icp_anneal and np.abs(shift).max() < 1e-5:
             break
     return best
+
+
+def _hint_trust(hint: np.ndarray, src: np.ndarray, cfg: FlowConfig) -> float | None:
+    """Metres: the trust region of a hint (4, 4) over the region points ``src`` (K, 3); None: none."""
+    if cfg.hint_trust is None:
+        return None
+    return max(cfg.hint_trust, cfg.hint_trust_fraction * _farthest(geometry.apply_transform(hint, src), src))
+
+
+def _farthest(points: np.ndarray, reference: np.ndarray) -> float:
+    """Largest distance (metres) between corresponding rows of two (K, 3) point sets."""
+    return float(np.sqrt(np.max(np.sum((points - reference) ** 2, axis=-1))))
 
 
 def refine_motion(
@@ -649,12 +674,15 @@ def refine_motion(
             for t in hyps
         ]
         starts += [(f"hinge{j}", hyps[j]) for j in np.argsort(scores)[: cfg.icp_hinge_starts]]
+    generic = len(starts)
     starts += [(name, np.asarray(t, np.float64)) for name, t in hints]
     results = [
         dataclasses.replace(
-            refine_icp(src, src_normals, target, t, cfg, src_chroma), start=name, pixels=pixels
+            refine_icp(src, src_normals, target, t, cfg, src_chroma, _hint_trust(t, src, cfg) if i >= generic else None),
+            start=name,
+            pixels=pixels,
         )
-        for name, t in starts
+        for i, (name, t) in enumerate(starts)
     ]
     flow_result = results[0]
     hint_results = results[len(results) - len(hints) :]  # the hints' results come last
