@@ -123,7 +123,7 @@ def _parser() -> argparse.ArgumentParser:
         default=None,
         help="metres: the depth refinement may move the anticipated start's region points at most this far "
         "from where the anticipation puts them and keep it the anticipated start (FlowConfig.hint_trust); "
-        "0 or less: no trust region, the refinement of any start (default %(default)s = the config's)",
+        "0 or less: no trust region, the refinement of any start (default %(default)s = the config's: none)",
     )
     ap.add_argument(
         "--hint-trust-fraction",
@@ -338,7 +338,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.hint_margin is not None:
         flow_config = dataclasses.replace(flow_config, hint_margin=args.hint_margin)
     if args.hint_trust is not None:
-        flow_config = dataclasses.replace(flow_config, hint_trust=args.hint_trust if args.hint_trust > 0 else None)
+        flow_config = dataclasses.replace(
+            flow_config, hint_trust=args.hint_trust if args.hint_trust > 0 else None
+        )
     if args.hint_trust_fraction is not None:
         flow_config = dataclasses.replace(flow_config, hint_trust_fraction=args.hint_trust_fraction)
     if args.icp_min_points is not None:

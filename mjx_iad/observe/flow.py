@@ -98,8 +98,11 @@ class FlowConfig:
     # hint_trust_fraction x the farthest the hint moves a region point). Beyond it the iterate is no
     # longer the hypothesis the margin favours: on a flat, textureless region ICP slides a hint along
     # the face (a phone key's 9 mm press refined into a 4 cm slide that then won by the margin, and the
-    # part's track was lost; eighteenth session). None: no trust region (the refinement of any start).
-    hint_trust: float | None = 0.005
+    # part's track was lost; eighteenth session). None (the default): no trust region, the hint's
+    # result is the refinement of any start. Measured under the oracle (docs/evaluation.md, eighteenth
+    # session): fewer normal keys and buttons scoring high, but anomalous ones the drift had flagged
+    # are hidden too; better on test_unseen, worse on test_seen, so off.
+    hint_trust: float | None = None
     hint_trust_fraction: float = 0.25
     icp_points: int = 2000  # frame-0 region points the ICP moves (seeded subset of the region's pixels)
     icp_iterations: int = 20  # Gauss-Newton steps per start (fewer when a step moves < 1e-5 m)
@@ -678,7 +681,15 @@ def refine_motion(
     starts += [(name, np.asarray(t, np.float64)) for name, t in hints]
     results = [
         dataclasses.replace(
-            refine_icp(src, src_normals, target, t, cfg, src_chroma, _hint_trust(t, src, cfg) if i >= generic else None),
+            refine_icp(
+                src,
+                src_normals,
+                target,
+                t,
+                cfg,
+                src_chroma,
+                _hint_trust(t, src, cfg) if i >= generic else None,
+            ),
             start=name,
             pixels=pixels,
         )
