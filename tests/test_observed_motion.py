@@ -419,6 +419,43 @@ def test_an_anticipated_hint_is_tested_against_the_frames_not_trusted(textureles
             assert kept.start == "flow" or hint is not gross
 
 
+def test_a_hint_keeps_its_margin_only_within_its_trust_region(textureless_door):
+    """FlowConfig.hint_trust: the hint's result is its best iterate that moves no region point farther
+    than the trust radius from where the hint put it. Without it ICP takes a hint 3 degrees off the
+    door's turn to the truth (centimetres away); with a 5 mm radius the result stays within 5 mm of the
+    hint, and a wide radius (the fraction of the hint's own displacement) lets it reach the truth."""
+    cfg = flow.FlowConfig(icp_angles=(), icp_multistart=False)
+    s = textureless_door[0]
+    f0, f1 = s["frames"]
+    mask, truth = s["true"].inliers, s["true"].transform
+    points = backproject(f0.depth, CAMERA)[mask]  # (K, 3) frame-0 region points
+    centre = points.mean(axis=0) @ truth[:3, :3].T + truth[:3, 3]
+    off = np.eye(4)
+    off[:3, :3] = Rotation.from_rotvec(np.radians(3.0) * np.array([0.0, 1.0, 0.0])).as_matrix()
+    off[:3, 3] = centre - off[:3, :3] @ centre
+    hint = off @ truth
+    gross = np.eye(4)
+    gross[:3, 3] = [0.5, 0.0, 0.0]
+    gross = gross @ truth
+
+    def farthest(t):
+        return np.max(
+            np.linalg.norm(
+                (points @ t[:3, :3].T + t[:3, 3]) - (points @ hint[:3, :3].T + hint[:3, 3]), axis=1
+            )
+        )
+
+    free = flow.refine_motion(f0, f1, CAMERA, mask, gross, cfg, hints=(("anticipated", hint),))
+    assert free.start == "anticipated" and farthest(free.transform) > 0.01
+    assert _errors(free.transform, s["true"], f0)[1] < 0.01
+    tight = dataclasses.replace(cfg, hint_trust=0.005, hint_trust_fraction=0.0)
+    kept = flow.refine_motion(f0, f1, CAMERA, mask, gross, tight, hints=(("anticipated", hint),))
+    assert kept.start == "anticipated" and farthest(kept.transform) <= 0.005 + 1e-9
+    wide = dataclasses.replace(cfg, hint_trust=0.005, hint_trust_fraction=0.5)
+    reached = flow.refine_motion(f0, f1, CAMERA, mask, gross, wide, hints=(("anticipated", hint),))
+    assert _errors(reached.transform, s["true"], f0)[1] < 0.01
+
+
 def test_chromaticity_ignores_shading_and_drops_pairs_of_another_colour():
     """rgb / (r + g + b): equal for a colour and its shaded copy, NaN for dark pixels; in the ICP
     association a surface point of another colour at the right depth is no partner (a lid that lay on
