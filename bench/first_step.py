@@ -17,6 +17,15 @@ key) and measures, per bundle, how much of the first action's probability lands 
 - Omega on static vs movable candidates: median, and the AUROC of Omega separating them
   (scikit-learn; 50 = no separation).
 
+It also predicts the mask of every point of S_0 as the action point (the mask does not depend on
+u) and reports, per object:
+
+- ``mask fraction AUROC``: how well the predicted mask's share of the cloud separates movable from
+  static points (small masks for movable points: a static action's label is the whole static body,
+  a part's only the part, so a prior that learned that would rank them apart; 50 = no separation);
+- ``mask purity`` / ``coverage`` of movable points: the share of p's predicted mask on p's own part,
+  and the share of p's part its mask holds (what the part memory marks examined with it).
+
 Means are over objects. Unlike ``bench/movability.py`` (engine clouds of fresh procedural objects),
 this is the benchmark's objects as the loop sees them.
 
@@ -68,7 +77,33 @@ def first_step(prior, prep, directions: np.ndarray, seed: int) -> dict:
     on_static = np.repeat(static[scores["cloud_index"]], directions.shape[0])
     shares = static_shares(on_static, scores["confidence"].reshape(-1), scores["movability"].reshape(-1), cfg)
     points = point_shares(static[scores["cloud_index"]], scores["confidence"], scores["movability"], cfg)
-    return {"static_points": float(static.mean()), **shares, **points}
+    logits = prior.masks(scores["_features"][None])  # (N as p, N)
+    part = prep.scene.part_of_body[np.asarray(cloud.body) + 1]  # (N,) movable part body, <= 0 static
+    return {"static_points": float(static.mean()), **shares, **points, **mask_measures(logits > 0, part)}
+
+
+def mask_measures(mask: np.ndarray, part: np.ndarray) -> dict:
+    """Masks predicted with every point as p: mask (N, N) bool (row p), part (N,) each point's movable
+    part (<= 0: static). The AUROC of the mask's share of the cloud separating movable from static p
+    (smaller for movable), and over movable p the mean purity (share of the mask on p's part) and
+    coverage (share of p's part in the mask). NaN where a class is missing."""
+    from sklearn.metrics import roc_auc_score
+
+    static = part <= 0
+    same = (part[:, None] == part[None, :]) & ~static[:, None]  # (N, N): q on p's movable part
+    inside = (mask & same).sum(1)  # (N,)
+    movable = ~static
+    nan = float("nan")
+    both = static.any() and movable.any()
+    return {
+        "mask_fraction_auroc": float(100 * roc_auc_score(movable, -mask.mean(1))) if both else nan,
+        "mask_purity": float(np.mean(inside[movable] / np.maximum(mask[movable].sum(1), 1)))
+        if movable.any()
+        else nan,
+        "mask_coverage": float(np.mean(inside[movable] / np.maximum(same[movable].sum(1), 1)))
+        if movable.any()
+        else nan,
+    }
 
 
 POINT_AGGREGATES = ("max", "mean", "passing")
@@ -170,6 +205,17 @@ def main(argv: list[str] | None = None) -> int:
         print(
             f"| {path} | {r['objects']} | {m['static_points']:.2f} | {m['static_passing']:.2f} | {m['static_mass']:.2f} "
             f"| {m['static_top1']:.2f} | {m['omega_static_median']:.3f} / {m['omega_movable_median']:.3f} | {m['omega_auroc']:.1f} |"
+        )
+    print()
+    print(
+        "Masks with every point as p (mask fraction AUROC movable vs static; purity / coverage of movable p):"
+    )
+    print("| bundle | mask fraction AUROC | mask purity | mask coverage |")
+    print("|---|---|---|---|")
+    for path, r in results.items():
+        m = r["mean"]
+        print(
+            f"| {path} | {m['mask_fraction_auroc']:.1f} | {m['mask_purity']:.2f} | {m['mask_coverage']:.2f} |"
         )
     print()
     print("Per point, over its directions (AUROC movable vs static points; static share of the top 5%):")

@@ -449,6 +449,7 @@ class Prior:
         self.engine_config, self.path = engine_config, path
         self.score = jax.jit(self._score, static_argnums=(5,))
         self.advance = jax.jit(self._advance)
+        self._masks = jax.jit(self._mask_logits)
 
     @classmethod
     def load(cls, path: str | Path, cfg: AnticipationConfig = AnticipationConfig()) -> Prior:
@@ -498,6 +499,17 @@ class Prior:
             movability=movability(rot, trans, transform, cfg.movability_frame),
             motion_features=motion_features(rot, trans, cfg.rotation_scale, cfg.translation_scale),
         )
+
+    def _mask_logits(self, params, features):
+        from mjx_iad.model.motion_prior import MotionPrior
+
+        n = features.shape[1]
+        return self.model.apply({"params": params}, features, jnp.arange(n)[None], method=MotionPrior.mask)
+
+    def masks(self, features) -> np.ndarray:
+        """(1, N, d) F of one state -> (N, N) mask logits with every point as the action point (row p):
+        the mask does not depend on the direction. For diagnostics (``bench/first_step.py``)."""
+        return np.asarray(self._masks(self.params, jnp.asarray(features)))[0]
 
     def _advance(self, params, features, xyz, normal, point, transform, allowed):
         """Predicted mask of the chosen action and the next state S_{t+1}.

@@ -1110,6 +1110,28 @@ def test_observed_mask_update_needs_the_observed_state_update():
         evaluation.LoopConfig(left_behind_tolerance=0.0)
 
 
+def test_first_step_mask_measures_by_hand():
+    """bench/first_step.py's mask measures on 4 points (2 static, 2 on part 5) worked out by hand."""
+    import first_step
+
+    part = np.array([0, 0, 5, 5])
+    mask = np.array(
+        [
+            [1, 1, 1, 1],  # static p: the whole cloud (fraction 1)
+            [1, 1, 0, 0],  # static p: the static body (0.5)
+            [0, 0, 1, 0],  # movable p: itself (0.25): purity 1, coverage 0.5
+            [1, 0, 1, 1],  # movable p: its part and a static point (0.75): purity 2/3, coverage 1
+        ],
+        bool,
+    )
+    m = first_step.mask_measures(mask, part)
+    # movable fractions 0.25, 0.75 against static 1.0, 0.5: 3 of the 4 pairs ranked right
+    assert m["mask_fraction_auroc"] == pytest.approx(75.0)
+    assert m["mask_purity"] == pytest.approx((1 + 2 / 3) / 2)
+    assert m["mask_coverage"] == pytest.approx(0.75)
+    assert np.isnan(first_step.mask_measures(mask, np.zeros(4, int))["mask_purity"])
+
+
 def test_first_step_names_a_missing_benchmark(tmp_path, capsys):
     sys.path.insert(0, str(ROOT / "bench"))
     import first_step
