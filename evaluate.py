@@ -123,7 +123,7 @@ def _parser() -> argparse.ArgumentParser:
         default=None,
         help="metres: the depth refinement may move the anticipated start's region points at most this far "
         "from where the anticipation puts them and keep it the anticipated start (FlowConfig.hint_trust); "
-        "0 or less: no trust region, the refinement of any start (default %(default)s = the config's: none)",
+        "0 or less: no trust region, the refinement of any start (default %(default)s = the config's)",
     )
     ap.add_argument(
         "--hint-trust-fraction",
@@ -342,6 +342,8 @@ def main(argv: list[str] | None = None) -> int:
             flow_config, hint_trust=args.hint_trust if args.hint_trust > 0 else None
         )
     if args.hint_trust_fraction is not None:
+        if args.hint_trust_fraction < 0:
+            ap.error("--hint-trust-fraction: a share of the anticipated displacement is >= 0")
         flow_config = dataclasses.replace(flow_config, hint_trust_fraction=args.hint_trust_fraction)
     if args.icp_min_points is not None:
         if args.icp_min_points < 3:

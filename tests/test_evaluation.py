@@ -825,6 +825,8 @@ def test_cli_help_lists_every_flag(capsys):
         "--state-update",
         "--mask-update",
         "--hint-margin",
+        "--hint-trust",
+        "--hint-trust-fraction",
         "--icp-min-points",
         "--icp-slant-floor",
     ):
@@ -845,6 +847,7 @@ def test_cli_help_lists_every_flag(capsys):
         ["--icp-min-points", "2"],
         ["--icp-slant-floor", "0"],
         ["--icp-slant-floor", "1.5"],
+        ["--hint-trust-fraction", "-0.5"],
     ],
 )
 def test_cli_refuses_bad_anticipation_values(args, tmp_path, capsys):

@@ -96,13 +96,11 @@ class FlowConfig:
     # How far ICP may take a hint and keep it the hint: the hint's result is its lowest-cost iterate
     # that moves no region point farther from where the hint puts it than max(hint_trust metres,
     # hint_trust_fraction x the farthest the hint moves a region point). Beyond it the iterate is no
-    # longer the hypothesis the margin favours: on a flat, textureless region ICP slides a hint along
+    # longer the hypothesis the margin favours: on a flat, textureless region ICP slid a hint along
     # the face (a phone key's 9 mm press refined into a 4 cm slide that then won by the margin, and the
-    # part's track was lost; eighteenth session). None (the default): no trust region, the hint's
-    # result is the refinement of any start. Measured under the oracle (docs/evaluation.md, eighteenth
-    # session): fewer normal keys and buttons scoring high, but anomalous ones the drift had flagged
-    # are hidden too; better on test_unseen, worse on test_seen, so off.
-    hint_trust: float | None = None
+    # part's track was lost). None: no trust region. With the slant floor below (eighteenth session,
+    # docs/evaluation.md): oracle + flow 84.3 / 79.6 -> 87.4 / 80.7 on the paper benchmark.
+    hint_trust: float | None = 0.01
     hint_trust_fraction: float = 0.25
     icp_points: int = 2000  # frame-0 region points the ICP moves (seeded subset of the region's pixels)
     icp_iterations: int = 20  # Gauss-Newton steps per start (fewer when a step moves < 1e-5 m)
@@ -128,11 +126,12 @@ class FlowConfig:
     icp_refine_points: int = 20
     # The association gate widens by 1 / |cos incidence| (floored at this) for surfaces seen at a grazing
     # angle: a lid seen nearly edge-on steps by footprint / cos per pixel. 1.0: no widening. Oracle + flow
-    # on the paper benchmark (docs/evaluation.md, sixteenth session): 84.3 / 79.6 at 1.0, 85.7 / 79.3 at
-    # 0.5, 86.5 / 78.8 at 0.2 (Laptop 56 -> 73; one washing machine's anomalous door lost). Off by
-    # default: at 0.2 a hint of the reversed turn, refined, beats a correct flow start on the textureless
-    # door of tests/test_observed_motion.py and ends 2.8 cm off.
-    icp_slant_floor: float = 1.0
+    # on the paper benchmark (docs/evaluation.md): 84.3 / 79.6 at 1.0, 86.5 / 78.8 at 0.2 (sixteenth
+    # session; it was off because a reversed-turn hint, refined through the widened gate, then beat a
+    # correct flow start on the textureless door of tests/test_observed_motion.py), and with the hint's
+    # trust region (which keeps that hint from sliding into a nearby minimum) 87.4 / 80.7 at 0.2
+    # (eighteenth session; Laptop 56 -> 83, Phone 47 -> 63, Switch 70 -> 76).
+    icp_slant_floor: float = 0.2
     # Colour consistency of ICP pairs: a pair whose chromaticities (rgb / (r + g + b), invariant to
     # the shading change of a turned surface) differ by more than this (L2) is no pair: depth alone
     # cannot tell a lid from the base it lay on. Pixels darker than chroma_min_brightness (mean of
