@@ -636,7 +636,8 @@ def refine_motion(
     ``cfg.icp_hinge_starts`` best hinge hypotheses (:func:`hinge_hypotheses`: "hinge<j>"; a lid that
     lay on its base and opened 20 degrees pulls an ICP started at the identity onto the base it lay
     on), and the caller's ``hints`` ((name, (4, 4)) pairs, e.g. the motion anticipated for a normal
-    part: ICP then tests that hypothesis against the frames). The flow start is the incumbent: another
+    part: ICP then tests that hypothesis against the frames, refining it only within its trust region,
+    ``FlowConfig.hint_trust``). The flow start is the incumbent: another
     start replaces it only when lower by ``cfg.icp_margin``, a hint unless higher by more than
     ``cfg.hint_margin``. With ``anchor`` (3,) (the camera-frame point the cup holds) the results that
     move it farther than ``reach + cfg.reach_margin`` metres are out of the running unless all are;
