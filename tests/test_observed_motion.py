@@ -445,7 +445,8 @@ def test_a_hint_keeps_its_margin_only_within_its_trust_region(textureless_door):
             )
         )
 
-    free = flow.refine_motion(f0, f1, CAMERA, mask, gross, cfg, hints=(("anticipated", hint),))
+    untrusted = dataclasses.replace(cfg, hint_trust=None)  # the defaults now hold a trust region
+    free = flow.refine_motion(f0, f1, CAMERA, mask, gross, untrusted, hints=(("anticipated", hint),))
     assert free.start == "anticipated" and farthest(free.transform) > 0.01
     assert _errors(free.transform, s["true"], f0)[1] < 0.01
     tight = dataclasses.replace(cfg, hint_trust=0.005, hint_trust_fraction=0.0)
