@@ -696,7 +696,7 @@ def refine_motion(
         for i, (name, t) in enumerate(starts)
     ]
     flow_result = results[0]
-    hint_results = results[len(results) - len(hints) :]  # the hints' results come last
+    hint_results = results[generic:]  # the hints' results come last
     hinted = {id(r) for r in hint_results}
     if anchor is not None:
         # A hint is a motion the caller holds possible (a normal part's): its own result may move the
