@@ -28,6 +28,7 @@ Run on CPU: ``python bench/label_noise.py --bundle runs/gpu/motion_prior`` (a fe
 from __future__ import annotations
 
 import argparse
+import functools
 import importlib.util
 import json
 import sys
@@ -139,44 +140,56 @@ def make_pulls(engine, num_actions: int, radii: tuple[float, ...]):
     return jax.jit(jax.vmap(one, in_axes=(0, None)))
 
 
+def _transform_se(a, b):
+    """(..., 4, 4) twice -> (...) mean squared difference of the 16 entries (the transform-MSE units)."""
+    import numpy as np
+
+    return np.mean((np.asarray(a) - np.asarray(b)) ** 2, axis=(-2, -1))
+
+
 def compare(base, again, ok, prior_transform=None) -> dict:
     """Numbers for one radius over the part actions valid in both pulls (numpy; see the module doc)."""
     import numpy as np
 
     keep = np.asarray(base.valid) & np.asarray(again.valid) & np.asarray(ok) & (np.asarray(base.part) >= 0)
-    se = np.mean((np.asarray(base.motion) - np.asarray(again.motion)) ** 2, axis=(-2, -1))[keep]
-    dt = np.linalg.norm(np.asarray(base.local_translation) - np.asarray(again.local_translation), axis=-1)[
-        keep
-    ]
+
+    def mean(x):  # over the kept actions; NaN where none is kept
+        x = np.asarray(x)[keep]
+        return float(x.mean()) if x.size else float("nan")
+
+    se = _transform_se(base.motion, again.motion)
     out = {
         "actions": int(keep.sum()),
-        "transform_difference_mean": float(se.mean()) if se.size else float("nan"),
-        "transform_difference_median": float(np.median(se)) if se.size else float("nan"),
-        "share_above_0.01": float(np.mean(se > 0.01)) if se.size else float("nan"),
-        "floor": float(se.mean() / 2) if se.size else float("nan"),
-        "translation_difference_mean_m": float(dt.mean()) if dt.size else float("nan"),
-        "success_flips": float(np.mean(np.asarray(base.success)[keep] != np.asarray(again.success)[keep])),
-        "detached_flips": float(np.mean(np.asarray(base.detached)[keep] != np.asarray(again.detached)[keep])),
-        "success_rate": float(np.mean(np.asarray(base.success)[keep])),
-        "detached_rate": float(np.mean(np.asarray(base.detached)[keep])),
+        "transform_difference_mean": mean(se),
+        "transform_difference_median": float(np.median(se[keep])) if keep.any() else float("nan"),
+        "share_above_0.01": mean(se > 0.01),
+        "floor": mean(se) / 2,
+        "translation_difference_mean_m": mean(
+            np.linalg.norm(np.asarray(base.local_translation) - np.asarray(again.local_translation), axis=-1)
+        ),
+        "success_flips": mean(np.asarray(base.success) != np.asarray(again.success)),
+        "detached_flips": mean(np.asarray(base.detached) != np.asarray(again.detached)),
+        "success_rate": mean(base.success),
+        "detached_rate": mean(base.detached),
         # A predictor of no motion at all, for scale: what the labels vary by between actions.
-        "identity_transform_mse": float(
-            np.mean((np.asarray(base.motion) - np.eye(4)) ** 2, axis=(-2, -1))[keep].mean()
-        )
-        if keep.any()
-        else float("nan"),
+        "identity_transform_mse": mean(_transform_se(base.motion, np.eye(4))),
     }
     if prior_transform is not None:
-        prior_se = np.mean((np.asarray(prior_transform) - np.asarray(base.motion)) ** 2, axis=(-2, -1))[keep]
-        out["prior_transform_mse"] = float(prior_se.mean()) if prior_se.size else float("nan")
+        out["prior_transform_mse"] = mean(_transform_se(prior_transform, base.motion))
     return out
 
 
-def _predict(bundle, batch):
+@functools.cache
+def _movability():
+    """bench/movability.py as a module (its ``predict``), loaded once."""
     spec = importlib.util.spec_from_file_location("movability", Path(__file__).with_name("movability.py"))
-    movability = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(movability)
-    motion, _ = movability.predict(bundle, batch)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _predict(bundle, batch):
+    motion, _ = _movability().predict(bundle, batch)
     return motion.transform
 
 
