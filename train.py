@@ -137,6 +137,15 @@ def build_parser() -> argparse.ArgumentParser:
         "1 / (1 + w) instead of the still median (mjx_iad.model.losses)",
     )
     ap.add_argument(
+        "--confidence",
+        choices=("weighted", "detached"),
+        default=None,
+        help="how the confidence c enters the loss: weighted (default, the paper's Eq. 6: c times the "
+        "motion term, so at c's optimum the term is a logarithm of the error and the worst-predicted "
+        "actions teach least) or detached (the motion term at full weight; c fitted to it through a "
+        "stopped gradient, the same c* = min(1, lambda_c / L) for the loop's filter; mjx_iad.model.losses)",
+    )
+    ap.add_argument(
         "--mix-fraction",
         type=float,
         default=None,
@@ -287,6 +296,11 @@ def main(argv: list[str] | None = None) -> int:
             )
             return 2
         cfg = dataclasses.replace(cfg, loss=dataclasses.replace(cfg.loss, moving_weight=args.moving_weight))
+    if args.confidence is not None:
+        if args.resume or args.model != "motion_prior":
+            print("train: error: --confidence is for new motion_prior runs", file=sys.stderr)
+            return 2
+        cfg = dataclasses.replace(cfg, loss=dataclasses.replace(cfg.loss, confidence=args.confidence))
     for flag, field in (("--mix-fraction", "mix_fraction"), ("--roll", "roll")):
         value = getattr(args, field)
         if value is not None:

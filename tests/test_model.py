@@ -672,6 +672,49 @@ def test_loss_matches_a_numpy_scipy_reimplementation_of_eq6(targets, inputs, mov
     np.testing.assert_allclose(float(metrics["end_state_accuracy"]), accuracy, rtol=1e-6)
 
 
+def test_detached_confidence_keeps_the_motion_gradient_and_the_confidence_optimum(targets, inputs):
+    """LossConfig.confidence = "detached": the motion term's gradient does not depend on c, and c's
+    gradient is that of Eq. 6's weighted form (so c* = lambda_c / L is the same), checked by hand."""
+    rng = np.random.default_rng(5)
+    rot = rotation_from_6d(jnp.asarray(rng.normal(size=(B, K, 6)), jnp.float32))
+    valid = jnp.ones((B, K), bool)
+
+    def loss(translation, confidence_logit, kind):
+        pred = SimpleNamespace(
+            rotation=rot,
+            local_translation=translation,
+            transform=global_motion(rot, translation, inputs.position),
+            confidence_logit=confidence_logit,
+            end_state_logit=jnp.zeros((B, K)),
+            mask_logits=jnp.zeros((B, K, N)),
+        )
+        return motion_prior_loss(pred, targets, valid, LossConfig(confidence=kind, moving_weight=4.0))
+
+    translation = jnp.asarray(rng.normal(size=(B, K, 3)) * 0.05, jnp.float32)
+    low, high = jnp.full((B, K), -2.0), jnp.full((B, K), 3.0)  # c = 0.12 and 0.95
+    grad_t = jax.grad(lambda t, c, kind: loss(t, c, kind)[0])
+    # Detached: the same translation gradient at any confidence; weighted: scaled by c.
+    np.testing.assert_allclose(grad_t(translation, low, "detached"), grad_t(translation, high, "detached"))
+    weighted_low, weighted_high = grad_t(translation, low, "weighted"), grad_t(translation, high, "weighted")
+    np.testing.assert_allclose(weighted_low * (0.95257 / 0.11920), weighted_high, rtol=2e-3)
+    # At c = 1 the two forms move the motion head alike.
+    one = jnp.full((B, K), 30.0)
+    np.testing.assert_allclose(
+        grad_t(translation, one, "detached"), grad_t(translation, one, "weighted"), rtol=1e-5
+    )
+    # The confidence logit sees the same gradient in both forms.
+    grad_c = jax.grad(lambda c, kind: loss(translation, c, kind)[0])
+    np.testing.assert_allclose(grad_c(low, "detached"), grad_c(low, "weighted"), rtol=1e-5)
+    # The value: mask + L + (c L - lambda_c log c), against the metrics' parts.
+    total, metrics = loss(translation, low, "detached")
+    c = 1 / (1 + np.exp(2.0))
+    motion = float(metrics["motion_loss"])
+    expected = float(metrics["mask_bce"]) + motion + c * motion - 0.5 * np.log(c)
+    np.testing.assert_allclose(float(total), expected, rtol=1e-5)
+    with pytest.raises(ValueError, match="LossConfig.confidence"):
+        LossConfig(confidence="ignored")
+
+
 def test_gradients_are_finite_at_identity_rotations():
     """Exactly at R = R_bar (static points) and t_L = t_L_bar: no NaN through atan2 or the norms."""
     eye = jnp.broadcast_to(jnp.eye(3), (1, 2, 3, 3))

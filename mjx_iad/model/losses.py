@@ -32,6 +32,16 @@ one (measured: `evaluate.py --method oracle-actions --observed true`, the shippe
 a median 1.3 cm centroid step where normal parts moved 7.9 cm). With w > 1 the prediction takes the
 moving outcome wherever its probability exceeds 1 / (1 + w), and stays still where the input shows
 the part will not move (static points, a part at its limit).
+
+``confidence`` = ``"detached"`` (default ``"weighted"``, Eq. 6 as written). Why: at its optimum
+c* = min(1, lambda_c / L), the weighted term c L - lambda_c log c equals lambda_c (1 + log(L / lambda_c))
+wherever L > lambda_c. That is a logarithm of the motion error. Its gradient is lambda_c / L times that
+of L, so it shrinks as the error grows, and the actions the prior gets most wrong (the moving ones)
+teach the motion head least. The trained priors sit there: their training confidence is 0.45-0.50
+at a weighted motion loss of ~1.4 (``gpu_k128``). Under the log, w only adds log w and stops
+mattering. "detached" adds the motion term at full weight and fits c to it through a stopped
+gradient, c sg(L) - lambda_c log c: the same c* and the same confidence filter for the AD loop, without
+down-weighting the hard actions.
 """
 
 from __future__ import annotations
@@ -42,6 +52,8 @@ import jax
 import jax.numpy as jnp
 import optax
 
+CONFIDENCE_KINDS = ("weighted", "detached")
+
 
 @dataclass(frozen=True)
 class LossConfig:
@@ -50,6 +62,15 @@ class LossConfig:
     lambda_e: float = 1.0  # end-state BCE
     lambda_c: float = 0.5  # confidence regulariser -lambda_c log c
     moving_weight: float = 1.0  # w: weight of the motion term of actions that moved p (module doc)
+    # "weighted": Eq. 6 as written, c_a multiplies the motion term; "detached": the motion term
+    # enters at full weight and c_a is fitted to it through a stopped gradient (module doc)
+    confidence: str = "weighted"
+
+    def __post_init__(self):
+        if self.confidence not in CONFIDENCE_KINDS:
+            raise ValueError(
+                f"LossConfig.confidence: unknown kind {self.confidence!r}; use one of {', '.join(CONFIDENCE_KINDS)}"
+            )
 
 
 TURN_ANGLE = 0.02  # radians (1.1 deg): a motion that turned p's part more is a hinge's
@@ -152,7 +173,11 @@ def motion_prior_loss(prediction, targets, valid: jax.Array, cfg: LossConfig = L
     if cfg.moving_weight != 1.0:
         hypothesis_term = jnp.where(targets.success, cfg.moving_weight, 1.0) * hypothesis_term
     motion_loss = cfg.lambda_M * hypothesis_term + cfg.lambda_e * end_bce
-    per_action = mask_bce + confidence * motion_loss - cfg.lambda_c * log_confidence
+    if cfg.confidence == "detached":  # the same c* = min(1, lambda_c / L); the motion term unweighted
+        confidence_fit = confidence * jax.lax.stop_gradient(motion_loss) - cfg.lambda_c * log_confidence
+        per_action = mask_bce + motion_loss + confidence_fit
+    else:
+        per_action = mask_bce + confidence * motion_loss - cfg.lambda_c * log_confidence
     if type_bce is not None:
         per_action = per_action + type_bce
     loss = mean(per_action)
