@@ -711,7 +711,7 @@ def test_detached_confidence_keeps_the_motion_gradient_and_the_confidence_optimu
     motion = float(metrics["motion_loss"])
     expected = float(metrics["mask_bce"]) + motion + c * motion - 0.5 * np.log(c)
     np.testing.assert_allclose(float(total), expected, rtol=1e-5)
-    with pytest.raises(ValueError, match="LossConfig.confidence"):
+    with pytest.raises(InputError, match="LossConfig.confidence: unknown kind 'ignored'"):
         LossConfig(confidence="ignored")
 
 

@@ -52,6 +52,8 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from converters.errors import require_choice
+
 CONFIDENCE_KINDS = ("weighted", "detached")
 
 
@@ -67,10 +69,7 @@ class LossConfig:
     confidence: str = "weighted"
 
     def __post_init__(self):
-        if self.confidence not in CONFIDENCE_KINDS:
-            raise ValueError(
-                f"LossConfig.confidence: unknown kind {self.confidence!r}; use one of {', '.join(CONFIDENCE_KINDS)}"
-            )
+        require_choice(self.confidence, CONFIDENCE_KINDS, "LossConfig.confidence", "kind")
 
 
 TURN_ANGLE = 0.02  # radians (1.1 deg): a motion that turned p's part more is a hinge's
