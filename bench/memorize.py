@@ -157,7 +157,7 @@ def main(argv: list[str] | None = None) -> int:
         loss=loss_cfg,
         augment=augment,
     )
-    engine = training._engine(cfg)
+    engine = training.make_engine(cfg)
     model = task.network(cfg.model)
     tx = training.make_optimizer(cfg)
     state = training.init_state(model, tx, cfg)

@@ -79,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
                 points=args.points,
                 model=model_cfg,
             )
-            engine = training._engine(cfg)
+            engine = training.make_engine(cfg)
             model = MotionPrior(cfg.model)
             tx = training.make_optimizer(cfg)
             state = jax.device_put(training.init_state(model, tx, cfg), replicated)

@@ -710,7 +710,8 @@ def data_mesh() -> Mesh:
     return Mesh(np.array(jax.devices()), ("data",))
 
 
-def _engine(cfg: TrainConfig):
+def make_engine(cfg: TrainConfig):
+    """The MJX engine a run of ``cfg`` trains on (camera z-buffer, cloud size, static and joint-aligned shares)."""
     from mjx_iad.observe.camera import CameraConfig
     from mjx_iad.observe.pointcloud import PointCloudConfig
     from mjx_iad.sim.interaction import Engine, EngineConfig
@@ -837,7 +838,7 @@ def train(cfg: TrainConfig, resume: bool = False, log=print, progress: bool = Tr
     out = Path(cfg.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
-    engine = _engine(cfg)
+    engine = make_engine(cfg)
     heads_cfg = getattr(cfg.model, "heads", None)
     if getattr(heads_cfg, "motion", "direct") == "joint" and not np.isclose(
         heads_cfg.action_distance, engine.cfg.suction.distance

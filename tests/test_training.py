@@ -505,10 +505,10 @@ def test_moving_weight_flag_reaches_the_loss_and_bad_uses_are_refused(tmp_path, 
 
 
 def test_static_fraction_reaches_the_engine():
-    assert training._engine(training.TrainConfig(static_fraction=0.3)).cfg.static_fraction == 0.3
-    assert training._engine(training.TrainConfig()).cfg.static_fraction == EngineConfig().static_fraction
-    assert training._engine(training.TrainConfig(joint_fraction=0.5)).cfg.joint_fraction == 0.5
-    assert training._engine(training.TrainConfig()).cfg.joint_fraction == 0.0
+    assert training.make_engine(training.TrainConfig(static_fraction=0.3)).cfg.static_fraction == 0.3
+    assert training.make_engine(training.TrainConfig()).cfg.static_fraction == EngineConfig().static_fraction
+    assert training.make_engine(training.TrainConfig(joint_fraction=0.5)).cfg.joint_fraction == 0.5
+    assert training.make_engine(training.TrainConfig()).cfg.joint_fraction == 0.0
 
 
 def test_objects_of_test_categories_are_refused(tmp_path, two_link_model):
