@@ -80,41 +80,31 @@ def _parser() -> argparse.ArgumentParser:
 def batch_errors(prediction, targets, valid):
     """Eval-mode errors of a prediction, over valid actions and over those that moved p.
 
-    Returns a dict of floats: transform_mse, contact_cm, geodesic_deg, mask_iou, and with a
-    ``moving_`` prefix the same over the actions whose label moved p (the engine's success);
-    ``identity_mse`` / ``moving_identity_mse``: the transform MSE of predicting no motion.
+    Returns a dict of floats: transform_mse, contact_cm, geodesic_deg, mask_iou (the metrics of
+    :func:`mjx_iad.model.motion_prior_loss`), and with a ``moving_`` prefix the same over the actions
+    whose label moved p (the engine's success), NaN where none did; ``identity_mse`` /
+    ``moving_identity_mse``: the transform MSE of predicting no motion.
     """
     import numpy as np
 
-    from mjx_iad.model.losses import geodesic_distance
+    from mjx_iad.model import motion_prior_loss
 
     valid = np.asarray(valid, bool)
     moving = valid & np.asarray(targets.success, bool)
-    motion = np.asarray(targets.motion)
-    se = np.mean((np.asarray(prediction.transform) - motion) ** 2, axis=(-2, -1))  # (B, K)
-    identity = np.mean((np.eye(4) - motion) ** 2, axis=(-2, -1))  # (B, K)
-    contact = np.linalg.norm(np.asarray(prediction.local_translation - targets.local_translation), axis=-1)
-    geodesic = np.degrees(np.asarray(geodesic_distance(prediction.rotation, targets.local_rotation)))
-    predicted = np.asarray(prediction.mask_logits) > 0
-    truth = np.asarray(targets.mask, bool)
-    union = np.sum(predicted | truth, axis=-1)
-    iou = np.where(union > 0, np.sum(predicted & truth, axis=-1) / np.maximum(union, 1), 1.0)
-
-    def mean(x, keep):  # (B, K) -> () over the kept actions; NaN where none is kept
-        return float(np.mean(x[keep])) if keep.any() else math.nan
-
+    identity = np.mean((np.eye(4) - np.asarray(targets.motion)) ** 2, axis=(-2, -1))  # (B, K)
     out = {}
     for prefix, keep in (("", valid), ("moving_", moving)):
-        out.update(
-            {
-                f"{prefix}actions": int(keep.sum()),
-                f"{prefix}transform_mse": mean(se, keep),
-                f"{prefix}identity_mse": mean(identity, keep),
-                f"{prefix}contact_cm": 100 * mean(contact, keep),
-                f"{prefix}geodesic_deg": mean(geodesic, keep),
-                f"{prefix}mask_iou": mean(iou, keep),
-            }
-        )
+        _, metrics = motion_prior_loss(prediction, targets, keep)
+        row = {
+            "transform_mse": float(metrics["transform_mse"]),
+            "identity_mse": float(identity[keep].mean()) if keep.any() else math.nan,
+            "contact_cm": 100 * float(metrics["translation_l2"]),
+            "geodesic_deg": math.degrees(float(metrics["geodesic"])),
+            "mask_iou": float(metrics["mask_iou"]),
+        }
+        if not keep.any():  # the loss's means count at least one action; an empty set has no error
+            row = dict.fromkeys(row, math.nan)
+        out.update({f"{prefix}actions": int(keep.sum()), **{f"{prefix}{k}": v for k, v in row.items()}})
     return out
 
 

@@ -35,7 +35,7 @@ def test_batch_errors_over_all_and_over_moving_actions():
     rotation = (Rotation.from_matrix(true_rotation.reshape(-1, 3, 3)) * turn).as_matrix().reshape(b, k, 3, 3)
     t = true_t + np.array([0.03, 0.0, 0.04])  # 5 cm off everywhere
     truth = rng.uniform(size=(b, k, n)) < 0.5
-    logits = np.where(truth, 1.0, -1.0)
+    logits = np.where(truth, 1.0, -1.0).astype(np.float32)
     logits[0, 0, :] = np.where(truth[0, 0], -1.0, 1.0)  # one mask exactly wrong: IoU 0
     targets = SimpleNamespace(
         motion=_motions(true_rotation, true_t),
@@ -43,12 +43,15 @@ def test_batch_errors_over_all_and_over_moving_actions():
         local_translation=true_t,
         mask=truth,
         success=np.array([[True, False, True], [False, False, True]]),
+        end_state=np.zeros((b, k), bool),
     )
     prediction = SimpleNamespace(
         transform=_motions(rotation, t),
         rotation=rotation.astype(np.float32),
         local_translation=t,
         mask_logits=logits,
+        confidence_logit=np.zeros((b, k), np.float32),
+        end_state_logit=np.zeros((b, k), np.float32),
     )
     valid = np.array([[True, True, True], [True, False, True]])
     out = memorize.batch_errors(prediction, targets, valid)
