@@ -502,6 +502,19 @@ def test_moving_weight_flag_reaches_the_loss_and_bad_uses_are_refused(tmp_path, 
         training.TrainConfig(), loss=dataclasses.replace(training.LossConfig(), moving_weight=3.0)
     )
     assert training.TrainConfig.from_dict(cfg.to_dict()).loss.moving_weight == 3.0
+    # --confidence reaches the loss and round-trips; a resumed or non-prior run refuses it, and argparse
+    # refuses an unknown kind
+    assert train_cli.main(["--confidence", "detached", "--preset", "cpu", "--out", str(tmp_path / "g")]) == 1
+    assert seen["cfg"].loss.confidence == "detached" and seen["cfg"].loss.moving_weight == 1.0
+    assert training.TrainConfig.from_dict(seen["cfg"].to_dict()).loss.confidence == "detached"
+    assert train_cli.main(["--confidence", "detached", "--resume", "--out", str(tmp_path / "h")]) == 2
+    assert (
+        train_cli.main(["--confidence", "detached", "--model", "where2act", "--out", str(tmp_path / "i")])
+        == 2
+    )
+    with pytest.raises(SystemExit):
+        train_cli.main(["--confidence", "ignored", "--out", str(tmp_path / "j")])
+    assert not any((tmp_path / name).exists() for name in "hij")
 
 
 def test_static_fraction_reaches_the_engine():
