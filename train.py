@@ -92,11 +92,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument(
         "--motion-head",
-        choices=["direct", "joint"],
+        choices=["direct", "joint", "projected"],
         default=None,
         help="motion_prior only: direct regresses the motion (6D rotation + displacement of p, the "
         "paper's form; default); joint predicts the joint of p's part (axis, lever, turn or slide, the "
-        "share of the action realised) and derives the motion the action gives it (README, Training the motion prior)",
+        "share of the action realised) and derives the motion the action gives it; projected builds the "
+        "direct head's motion on directions predicted at p, which it reads against u (README, Training the "
+        "motion prior)",
     )
     ap.add_argument(
         "--objects",

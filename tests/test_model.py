@@ -365,6 +365,130 @@ def test_joint_head_predicts_the_likelier_of_its_turn_and_slide(joint_model_run,
     assert MotionPriorConfig.from_dict({"heads": {"mask_hidden": [32, 32]}}).heads.motion == "direct"
 
 
+def test_rotation_from_vector_is_rodrigues_as_scipy_and_smooth_at_identity():
+    rng = np.random.default_rng(21)
+    axes = rng.normal(size=(40, 3))
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    angles = np.concatenate([rng.uniform(0, 3.0, 34), [0.0, 1e-6, 1e-5, 5e-5, 2e-4, 1e-3]])
+    omega = axes * angles[:, None]
+    expected = Rotation.from_rotvec(omega).as_matrix()
+    np.testing.assert_allclose(
+        heads.rotation_from_vector(jnp.asarray(omega, jnp.float32)), expected, atol=2e-6
+    )
+    np.testing.assert_allclose(heads.rotation_from_vector(omega, xp=np), expected, atol=1e-12)
+    # d R / d omega at 0 is the generators of so(3): [e_i]_x, finite through the series branch.
+    jac = np.asarray(jax.jacfwd(heads.rotation_from_vector)(jnp.zeros(3)))  # (3, 3, 3): R_ab / omega_i
+    generators = np.stack([np.cross(np.eye(3)[i], -np.eye(3)) for i in range(3)], axis=-1)
+    np.testing.assert_allclose(jac, generators, atol=1e-6)
+
+
+def _projected_reference(head, feature, direction):
+    """heads.ProjectedMotionHead in numpy (float64) from its parameters: (R, t_L, conf logit, end logit)."""
+    k = heads.PROJECTED_DIRECTIONS
+    basis = (feature @ head["basis"]["kernel"] + head["basis"]["bias"]).reshape(feature.shape[:-1] + (k, 3))
+    basis /= np.linalg.norm(basis, axis=-1, keepdims=True)
+    along = np.einsum("...kj,...j->...k", basis, direction)
+    h = np.concatenate([feature, direction, along], axis=-1)
+    for i in range(len(CONFIG.heads.motion_hidden)):
+        h = gelu_tanh(h @ head[f"dense{i}"]["kernel"] + head[f"dense{i}"]["bias"])
+    out = h @ head["out"]["kernel"] + head["out"]["bias"]
+    translation = np.einsum("...k,...kj->...j", out[..., :k], basis) + out[..., 2 * k : 2 * k + 3]
+    omega = np.einsum("...k,...kj->...j", out[..., k : 2 * k], basis) + out[..., 2 * k + 3 : 2 * k + 6]
+    rotation = Rotation.from_rotvec(omega.reshape(-1, 3)).as_matrix().reshape(omega.shape + (3,))
+    return rotation, translation, out[..., 2 * k + 6], out[..., 2 * k + 7]
+
+
+def test_projected_head_is_its_formula_and_starts_near_no_motion(inputs, encoded):
+    """The projected motion head against a numpy + scipy re-implementation, through MotionPrior.motion
+    (R, t_L, Eq. 3's T, the logits); untrained, it predicts little motion."""
+    cfg = MotionPriorConfig(
+        backbone=CONFIG.backbone, heads=dataclasses.replace(CONFIG.heads, motion="projected")
+    )
+    assert MotionPriorConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+    model = MotionPrior(cfg)
+    i = inputs
+    feature = jnp.take_along_axis(encoded, i.cloud_index[..., None], axis=1)  # (B, K, d) F_p
+    head_module = heads.ProjectedMotionHead(cfg.heads.motion_hidden, cfg.heads.confidence_init)
+    head = head_module.init(jax.random.PRNGKey(3), feature, i.direction)["params"]
+    motion = jax.jit(
+        lambda p: model.apply(
+            {"params": {"motion_head": p}},
+            encoded,
+            i.cloud_index,
+            i.position,
+            i.direction,
+            method=MotionPrior.motion,
+        )
+    )(head)
+    ref = jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64), head)
+    rotation, translation, conf, end = _projected_reference(
+        ref, np.asarray(feature, np.float64), np.asarray(i.direction, np.float64)
+    )
+    np.testing.assert_allclose(motion.rotation, rotation, atol=1e-5)
+    np.testing.assert_allclose(motion.local_translation, translation, atol=1e-5)
+    np.testing.assert_allclose(motion.confidence_logit, conf, atol=1e-4)
+    np.testing.assert_allclose(motion.end_state_logit, end, atol=1e-4)
+    np.testing.assert_allclose(
+        motion.transform, global_motion(motion.rotation, motion.local_translation, i.position), atol=1e-5
+    )
+    assert motion.hypothesis_rotation is None  # a direct motion: the loss's plain term
+    angle = Rotation.from_matrix(np.asarray(motion.rotation, np.float64).reshape(-1, 3, 3)).magnitude()
+    assert angle.max() < np.radians(10) and np.linalg.norm(translation, axis=-1).max() < 0.1
+    assert np.allclose(1 / (1 + np.exp(-conf)), 1 / (1 + np.exp(-2.0)), atol=0.05)
+
+
+def test_projected_head_learns_a_slide_faster_than_the_direct_head():
+    """A one-sided slide, t_L = d max(u . a, 0) a with an axis a per part (F_p a fixed code of the
+    part): after the same Adam steps on the same batches, the head that reads u against directions
+    predicted from F_p is clearly closer than the concat head (measured: 0.75-0.81 against 1.20-1.34
+    cm over four seeds)."""
+    import optax
+
+    rng = np.random.default_rng(0)
+    parts, width = 64, 32
+    axes = rng.normal(size=(parts, 3))
+    axes = jnp.asarray(axes / np.linalg.norm(axes, axis=1, keepdims=True), jnp.float32)
+    codes = jnp.asarray(rng.normal(size=(parts, width)), jnp.float32)
+
+    def batch(key, n=512):
+        k_part, k_u = jax.random.split(key)
+        part = jax.random.randint(k_part, (n,), 0, parts)
+        u = jax.random.normal(k_u, (n, 3))
+        u = u / jnp.linalg.norm(u, axis=-1, keepdims=True)
+        a = axes[part]
+        slide = 0.18 * jnp.maximum(jnp.sum(u * a, -1), 0.0)[:, None] * a
+        return codes[part][None], u[None], slide[None]
+
+    def error(kind: str) -> float:
+        if kind == "projected":
+            head = heads.ProjectedMotionHead((64, 64))
+            translation = lambda p, f, u: head.apply(p, f, u)[1]  # noqa: E731
+        else:
+            head = heads.MotionHead((64, 64))
+            translation = lambda p, f, u: head.apply(p, f, u)[..., 6:9]  # noqa: E731
+        f, u, _ = batch(jax.random.PRNGKey(99))
+        params = head.init(jax.random.PRNGKey(0), f, u)
+        tx = optax.adam(3e-3)
+
+        def loss(p, key):
+            f, u, t = batch(key)
+            return jnp.mean(jnp.linalg.norm(translation(p, f, u) - t, axis=-1))
+
+        def step(carry, key):
+            p, opt = carry
+            g = jax.grad(loss)(p, key)
+            updates, opt = tx.update(g, opt, p)
+            return (optax.apply_updates(p, updates), opt), None
+
+        keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(300))
+        (params, _), _ = jax.jit(lambda c: jax.lax.scan(step, c, keys))((params, tx.init(params)))
+        return float(jax.jit(loss)(params, jax.random.PRNGKey(12345)))
+
+    direct, projected = error("direct"), error("projected")
+    assert projected < 0.85 * direct, (direct, projected)
+    assert projected < 0.012  # metres
+
+
 # ---------------------------------------------------------------- serialization and grid
 
 

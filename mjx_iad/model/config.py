@@ -18,7 +18,7 @@ CPE_KINDS = ("sparse_conv", "depthwise")
 DTYPES = ("float32", "bfloat16")
 ATTENTION_IMPLEMENTATIONS = (None, "xla", "cudnn")
 GRADIENT_KINDS = ("gather", "scatter")
-MOTION_HEADS = ("direct", "joint")
+MOTION_HEADS = ("direct", "joint", "projected")
 MAX_SERIALIZATION_DEPTH = 10  # 3 x 10 bits: codes and cell keys fit 30 bits (uint32 / int32)
 
 
@@ -161,7 +161,9 @@ class HeadConfig:
     mask_hidden: tuple[int, ...] = (64, 64)  # concat(F, F_p) -> ... -> 1 logit; the first layer is split
     confidence_init: float = 2.0  # initial confidence logit (sigmoid 0.88) so early motion losses count
     # "direct": the head regresses the motion (6D rotation + t_L, the paper's form); "joint": it
-    # predicts the joint of p's part and the motion follows from the action (heads.joint_motion).
+    # predicts the joint of p's part and the motion follows from the action (heads.joint_motion);
+    # "projected": the direct head's outputs built on directions predicted at p, read against u
+    # (heads.ProjectedMotionHead).
     motion: str = "direct"
     action_distance: float = (
         0.18  # metres: the action's length d the joint head moves p by (SuctionConfig.distance)

@@ -11,6 +11,15 @@
   to where the cup pulls it, scaled by s), so every prediction is a motion a one-DoF part can make
   and moves with u as such a part would; what the network must learn is the joint, which is
   geometry shared across categories (hinges at panel edges, slides along their face normals).
+- Projected motion head (``HeadConfig.motion = "projected"``): the direct head's outputs, with the
+  action entering multiplicatively. From F_p it predicts k directions V (k, 3) (camera frame); the MLP
+  reads concat(F_p, u, V u) (V's rows unit vectors), and the motion is built on V: t_L = V^T a_t + b_t, the rotation vector
+  omega = V^T a_r + b_r (R = exp([omega]_x)), with the coefficients a, b from the MLP. A part on a
+  joint moves p by a function of u's components along a few directions of that joint (a slide:
+  t_L = d (u . a) a), which a concat MLP can only approximate through its nonlinearities; here a
+  direction of V that aligns with the joint gives the projection as an input and the displacement
+  along it as an output. Nothing constrains the motion to one degree of freedom (unlike the joint
+  head, whose turn hypothesis collapsed in training; docs/evaluation.md, fifth session).
 - Segmentation head: ``concat(F_i, F_p) -> MLP -> logit_i``: the points moving with p. Its first Dense
   layer is split, ``concat(F_i, F_p) W = F_i W_a + F_p W_b``, so ``F W_a`` runs once per state and
   ``F_p W_b`` once per action; only the layers after the first run per (action, point).
@@ -29,6 +38,7 @@ from mjx_iad.model.backbone import compute_dtype
 
 MOTION_OUTPUTS = 11  # 6D rotation, 3D local translation, confidence logit, end-state logit
 JOINT_OUTPUTS = 10  # axis (3), lever (3), revolute logit, fraction logit, confidence logit, end-state logit
+PROJECTED_DIRECTIONS = 8  # k: the directions V the projected head predicts at p
 MIN_LEVER = 0.01  # metres: a hinge closer to p than this is taken to lie at this distance
 MAX_FRACTION = 1.5  # the joint head's s = MAX_FRACTION sigmoid(logit): a cup can drag p a little past its path's closest point
 
@@ -44,6 +54,25 @@ def rotation_from_6d(x: jax.Array, xp=jnp) -> jax.Array:
     b2 = a2 / xp.sqrt(xp.sum(a2 * a2, axis=-1, keepdims=True) + 1e-12)
     b3 = xp.cross(b1, b2)
     return xp.stack([b1, b2, b3], axis=-1)
+
+
+def rotation_from_vector(omega: jax.Array, xp=jnp) -> jax.Array:
+    """(..., 3) rotation vectors (axis times angle, radians) -> (..., 3, 3) rotations (Rodrigues).
+
+    Below 1e-4 rad the coefficients sin(t)/t and (1 - cos t)/t^2 take their series, so the value and
+    the gradient stay finite and exact to float32 at the identity.
+    """
+    theta2 = xp.sum(omega * omega, axis=-1)
+    small = theta2 < 1e-8
+    theta = xp.sqrt(xp.where(small, 1.0, theta2))
+    a = xp.where(small, 1.0 - theta2 / 6.0, xp.sin(theta) / theta)[..., None, None]
+    b = xp.where(small, 0.5 - theta2 / 24.0, (1.0 - xp.cos(theta)) / xp.where(small, 1.0, theta2))[
+        ..., None, None
+    ]
+    x, y, z = omega[..., 0], omega[..., 1], omega[..., 2]
+    zero = xp.zeros_like(x)
+    k = xp.stack([xp.stack([zero, -z, y], -1), xp.stack([z, zero, -x], -1), xp.stack([-y, x, zero], -1)], -2)
+    return xp.eye(3) + a * k + b * (k @ k)
 
 
 def global_motion(
@@ -95,6 +124,46 @@ class MotionHead(nn.Module):
             name="out",
         )(h)
         return out.astype(jnp.float32)
+
+
+class ProjectedMotionHead(nn.Module):
+    """``(F_p (B, K, d), u (B, K, 3)) -> (R (B, K, 3, 3), t_L (B, K, 3), confidence logit (B, K),
+    end-state logit (B, K))``, the motion built on k directions predicted at p (module docstring).
+
+    Before training it predicts R = I and no translation (the output layer starts near zero), with
+    the direct head's confident, not-at-the-end logits.
+    """
+
+    hidden: tuple[int, ...] = (128, 128)
+    confidence_init: float = 2.0
+    dtype: str = "float32"
+    directions: int = PROJECTED_DIRECTIONS
+
+    @nn.compact
+    def __call__(self, feature: jax.Array, direction: jax.Array):
+        dtype = compute_dtype(self.dtype)
+        k = self.directions
+        feature = feature.astype(dtype)
+        u = direction.astype(dtype)
+        basis = nn.Dense(3 * k, dtype=dtype, name="basis")(feature)
+        basis = basis.reshape(basis.shape[:-1] + (k, 3)).astype(jnp.float32)
+        # (B, K, k, 3) V, unit rows: V u are cosines, and the coefficients metres and radians
+        basis = basis / jnp.sqrt(jnp.sum(basis * basis, axis=-1, keepdims=True) + 1e-12)
+        along = jnp.einsum("...kj,...j->...k", basis, direction)  # (B, K, k) V u
+        h = jnp.concatenate([feature, u, along.astype(dtype)], axis=-1)
+        for i, width in enumerate(self.hidden):
+            h = nn.gelu(nn.Dense(width, dtype=dtype, name=f"dense{i}")(h))
+        bias = jnp.zeros(2 * k + 8).at[2 * k + 6].set(self.confidence_init)
+        out = nn.Dense(
+            2 * k + 8,
+            dtype=dtype,
+            kernel_init=nn.initializers.normal(1e-3),  # 2k coefficients on unit rows: start nearer I
+            bias_init=lambda *_: bias,
+            name="out",
+        )(h).astype(jnp.float32)  # a_t (k), a_r (k), b_t (3), b_r (3), confidence, end state
+        translation = jnp.einsum("...k,...kj->...j", out[..., :k], basis) + out[..., 2 * k : 2 * k + 3]
+        omega = jnp.einsum("...k,...kj->...j", out[..., k : 2 * k], basis) + out[..., 2 * k + 3 : 2 * k + 6]
+        return rotation_from_vector(omega), translation, out[..., 2 * k + 6], out[..., 2 * k + 7]
 
 
 def joint_motion(

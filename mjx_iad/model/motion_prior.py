@@ -58,12 +58,17 @@ class MotionPrior(nn.Module):
     def setup(self):
         cfg = self.config
         self.backbone = PointTransformer(cfg.backbone)
-        self.motion_head = heads.MotionHead(
-            cfg.heads.motion_hidden,
-            cfg.heads.confidence_init,
-            cfg.backbone.dtype,
-            cfg.heads.motion == "joint",
-        )
+        if cfg.heads.motion == "projected":
+            self.motion_head = heads.ProjectedMotionHead(
+                cfg.heads.motion_hidden, cfg.heads.confidence_init, cfg.backbone.dtype
+            )
+        else:
+            self.motion_head = heads.MotionHead(
+                cfg.heads.motion_hidden,
+                cfg.heads.confidence_init,
+                cfg.backbone.dtype,
+                cfg.heads.motion == "joint",
+            )
         self.mask_head = heads.MaskHead(cfg.heads.mask_hidden, cfg.backbone.dtype)
 
     def encode(self, xyz: jax.Array, features: jax.Array, train: bool = False) -> jax.Array:
@@ -74,8 +79,12 @@ class MotionPrior(nn.Module):
         self, features: jax.Array, cloud_index: jax.Array, position: jax.Array, direction: jax.Array
     ) -> Motion:
         """F (B, N, d), cloud_index (B, K) int32 (the cloud point at p), p (B, K, 3), u (B, K, 3) -> Motion."""
-        out = self.motion_head(gather_points(features, cloud_index), direction)  # (B, K, 11 | 10)
-        if self.config.heads.motion == "joint":
+        # (B, K, 11 | 10) raw outputs, or the projected head's (R, t_L, confidence logit, end-state logit)
+        out = self.motion_head(gather_points(features, cloud_index), direction)
+        hypothesis_rotation = hypothesis_translation = hypothesis_logit = None  # the motion itself
+        if self.config.heads.motion == "projected":
+            rotation, translation, confidence_logit, end_state_logit = out
+        elif self.config.heads.motion == "joint":
             turn_rotation, turn, slide = heads.joint_motion(
                 out[..., 0:3],
                 out[..., 3:6],
@@ -94,7 +103,6 @@ class MotionPrior(nn.Module):
         else:
             rotation = heads.rotation_from_6d(out[..., 0:6])
             translation = out[..., 6:9]
-            hypothesis_rotation = hypothesis_translation = hypothesis_logit = None  # the motion itself
             confidence_logit, end_state_logit = out[..., 9], out[..., 10]
         return Motion(
             rotation=rotation,
