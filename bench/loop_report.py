@@ -34,7 +34,11 @@ predicted parts are the ground-truth parts) and prints, per run folder given:
   scored by how little it was observed to move, exp(-travel / 5 cm) with travel the largest
   observed displacement of its centroid from the start of its examination (0 for an unexamined
   part, as in the run). Where the run's AUROC is not above this one, the anticipation adds nothing
-  to "the parts that moved least are anomalous".
+  to "the parts that moved least are anomalous";
+- an **observation-free reference**: each examined part scored by its anticipated travel alone (the
+  largest anticipated displacement of its centroid from the start of its examination), which uses
+  nothing the camera saw. Where the run's AUROC follows this one, its scores are made by how far
+  the prior anticipated each part to move, not by how the part moved.
 
 Run on CPU: ``python bench/loop_report.py runs/eval_a runs/eval_b [--json FILE]``.
 """
@@ -113,17 +117,20 @@ def actions_by_part(res: dict) -> list[list[dict]]:
 REFERENCE_TRAVEL = 0.05  # metres: the scale of the anticipation-free reference exp(-travel / scale)
 
 
-def observed_travel(part: dict) -> float:
-    """Largest observed displacement (m) of a predicted part's centroid from its examination's start."""
+def observed_travel(part: dict, kind: str = "observed") -> float:
+    """Largest observed (or, with ``kind="anticipated"``, anticipated) displacement (m) of a predicted
+    part's centroid from its examination's start."""
     t = part["trajectory"]
-    return float(np.linalg.norm(np.asarray(t["observed"]) - np.asarray(t["start"]), axis=-1).max())
+    return float(np.linalg.norm(np.asarray(t[kind]) - np.asarray(t["start"]), axis=-1).max())
 
 
 def part_rows(results: list[dict], part_map: str = "recorded") -> list[dict]:
-    """One row per ground-truth part: split, category, label, score, reference, examined, touched.
+    """One row per ground-truth part: split, category, label, score, reference, anticipated, examined,
+    touched.
 
     ``reference``: the anticipation-free score exp(-travel / REFERENCE_TRAVEL) of the predicted parts
-    mapped to it (their largest observed centroid travel), 0 where none is.
+    mapped to it (their largest observed centroid travel), 0 where none is. ``anticipated``: the
+    observation-free score, their largest anticipated centroid travel (m), 0 where none is.
 
     ``part_map``: "recorded" keeps the run's mapping; "held" maps each predicted part to the movable
     link most of its actions held (``evaluation.held_link``), the recorded link where none held one.
@@ -152,6 +159,7 @@ def part_rows(results: list[dict], part_map: str = "recorded") -> list[dict]:
                         if mine
                         else 0.0
                     ),
+                    "anticipated": max(observed_travel(p, "anticipated") for p in mine) if mine else 0.0,
                     "examined": bool(mine),
                     "touched": gt["part"] in touched,
                 }
@@ -341,6 +349,7 @@ def report(results: list[dict]) -> dict:
         "auroc": auroc_table(rows),
         "auroc_held_map": auroc_table(part_rows(results, "held")),
         "auroc_reference": auroc_table(rows, "reference"),
+        "auroc_anticipated": auroc_table(rows, "anticipated"),
         "parts": len(rows),
         "examined": sum(r["examined"] for r in rows),
         "touched_not_examined": sum(r["touched"] and not r["examined"] for r in rows),
@@ -369,6 +378,7 @@ def _print(run: str, r: dict) -> None:
         ("AUROC", r["auroc"]),
         ("AUROC, held-body map", r["auroc_held_map"]),
         ("AUROC, anticipation-free reference (least observed travel)", r["auroc_reference"]),
+        ("AUROC, observation-free reference (anticipated travel only)", r["auroc_anticipated"]),
     )
     for name, table in tables:
         for split, a in table.items():
