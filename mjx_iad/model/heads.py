@@ -12,14 +12,15 @@
   and moves with u as such a part would; what the network must learn is the joint, which is
   geometry shared across categories (hinges at panel edges, slides along their face normals).
 - Projected motion head (``HeadConfig.motion = "projected"``): the direct head's outputs, with the
-  action entering multiplicatively. From F_p it predicts k directions V (k, 3) (camera frame); the MLP
-  reads concat(F_p, u, V u) (V's rows unit vectors), and the motion is built on V: t_L = V^T a_t + b_t, the rotation vector
-  omega = V^T a_r + b_r (R = exp([omega]_x)), with the coefficients a, b from the MLP. A part on a
-  joint moves p by a function of u's components along a few directions of that joint (a slide:
-  t_L = d (u . a) a), which a concat MLP can only approximate through its nonlinearities; here a
-  direction of V that aligns with the joint gives the projection as an input and the displacement
-  along it as an output. Nothing constrains the motion to one degree of freedom (unlike the joint
-  head, whose turn hypothesis collapsed in training; docs/evaluation.md, fifth session).
+  action entering multiplicatively. From F_p it predicts k unit directions V (k, 3) (camera frame);
+  the MLP reads concat(F_p, u, V u), and the motion is built on V: t_L = V^T a_t + b_t and the
+  rotation vector omega = V^T a_r + b_r (R = exp([omega]_x)), the coefficients a, b from the MLP.
+  A part on a joint moves p by a function of u's components along a few directions of that joint
+  (a slide: t_L = d (u . a) a), which a concat MLP can only approximate through its nonlinearities;
+  here a direction of V that aligns with the joint gives the projection as an input and the
+  displacement along it as an output. Nothing constrains the motion to one degree of freedom
+  (unlike the joint head, whose turn hypothesis collapsed in training; docs/evaluation.md, fifth
+  session).
 - Segmentation head: ``concat(F_i, F_p) -> MLP -> logit_i``: the points moving with p. Its first Dense
   layer is split, ``concat(F_i, F_p) W = F_i W_a + F_p W_b``, so ``F W_a`` runs once per state and
   ``F_p W_b`` once per action; only the layers after the first run per (action, point).
@@ -130,8 +131,9 @@ class ProjectedMotionHead(nn.Module):
     """``(F_p (B, K, d), u (B, K, 3)) -> (R (B, K, 3, 3), t_L (B, K, 3), confidence logit (B, K),
     end-state logit (B, K))``, the motion built on k directions predicted at p (module docstring).
 
-    Before training it predicts R = I and no translation (the output layer starts near zero), with
-    the direct head's confident, not-at-the-end logits.
+    Before training it predicts little motion (the output layer starts at a tenth of the direct
+    head's scale: a few degrees and centimetres), with the direct head's confident, not-at-the-end
+    logits.
     """
 
     hidden: tuple[int, ...] = (128, 128)
