@@ -117,7 +117,7 @@ def actions_by_part(res: dict) -> list[list[dict]]:
 REFERENCE_TRAVEL = 0.05  # metres: the scale of the anticipation-free reference exp(-travel / scale)
 
 
-def observed_travel(part: dict, kind: str = "observed") -> float:
+def centroid_travel(part: dict, kind: str = "observed") -> float:
     """Largest observed (or, with ``kind="anticipated"``, anticipated) displacement (m) of a predicted
     part's centroid from its examination's start."""
     t = part["trajectory"]
@@ -155,11 +155,11 @@ def part_rows(results: list[dict], part_map: str = "recorded") -> list[dict]:
                     "label": int(gt["label"]),
                     "score": max(p["score"] for p in mine) if mine else 0.0,
                     "reference": (
-                        float(np.exp(-max(observed_travel(p) for p in mine) / REFERENCE_TRAVEL))
+                        float(np.exp(-max(centroid_travel(p) for p in mine) / REFERENCE_TRAVEL))
                         if mine
                         else 0.0
                     ),
-                    "anticipated": max(observed_travel(p, "anticipated") for p in mine) if mine else 0.0,
+                    "anticipated": max(centroid_travel(p, "anticipated") for p in mine) if mine else 0.0,
                     "examined": bool(mine),
                     "touched": gt["part"] in touched,
                 }

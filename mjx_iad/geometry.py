@@ -74,11 +74,18 @@ def quat_conj(q: jnp.ndarray) -> jnp.ndarray:
     return q * jnp.array([1.0, -1.0, -1.0, -1.0])
 
 
+def skew(v: jnp.ndarray, xp=jnp) -> jnp.ndarray:
+    """(..., 3) -> (..., 3, 3) the cross-product matrix [v]_x, with [v]_x w = v x w."""
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    zero = xp.zeros_like(x)
+    return xp.stack(
+        [xp.stack([zero, -z, y], -1), xp.stack([z, zero, -x], -1), xp.stack([-y, x, zero], -1)], -2
+    )
+
+
 def axis_angle_to_mat(axis: jnp.ndarray, angle: jnp.ndarray, xp=jnp) -> jnp.ndarray:
     """Rodrigues: (..., 3) unit axes and (...,) angles in radians -> (..., 3, 3) (``xp``: jnp or numpy)."""
-    x, y, z = axis[..., 0], axis[..., 1], axis[..., 2]
-    zero = xp.zeros_like(x)
-    k = xp.stack([xp.stack([zero, -z, y], -1), xp.stack([z, zero, -x], -1), xp.stack([-y, x, zero], -1)], -2)
+    k = skew(axis, xp)
     s, c = xp.sin(angle)[..., None, None], xp.cos(angle)[..., None, None]
     return xp.eye(3) + s * k + (1 - c) * (k @ k)
 

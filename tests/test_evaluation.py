@@ -356,20 +356,20 @@ def test_ours_wiring_with_a_random_prior(cabinet_bench, tmp_path, state_update, 
         want = summary["auroc"].get(split)
         if want is not None and np.isfinite(a["mean"]):
             assert a["mean"] == pytest.approx(want, abs=0.01)  # the summary rounds to 0.01
+
     # The anticipation-free reference ranks examined parts by how little they moved (largest observed
     # centroid displacement), unexamined ones last: the same ranking as -travel, unexamined at -inf.
     # The observation-free reference ranks them by their largest anticipated centroid displacement.
+    def travel(kind, parts):
+        return [
+            np.linalg.norm(np.subtract(p["trajectory"][kind], p["trajectory"]["start"]), axis=1).max()
+            for p in parts
+        ]
+
     labels, minus_travel, anticipated = [], [], []
     for res in results:
         for gt in res["parts"]:
             mine = [p for p in res["predicted_parts"] if p["link"] == gt["part"]]
-
-            def travel(kind, parts):
-                return [
-                    np.linalg.norm(np.subtract(p["trajectory"][kind], p["trajectory"]["start"]), axis=1).max()
-                    for p in parts
-                ]
-
             labels.append(int(gt["label"]))
             minus_travel.append(-max(travel("observed", mine)) if mine else -1e9)
             anticipated.append(max(travel("anticipated", mine)) if mine else 0.0)

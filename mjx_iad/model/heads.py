@@ -70,9 +70,7 @@ def rotation_from_vector(omega: jax.Array, xp=jnp) -> jax.Array:
     b = xp.where(small, 0.5 - theta2 / 24.0, (1.0 - xp.cos(theta)) / xp.where(small, 1.0, theta2))[
         ..., None, None
     ]
-    x, y, z = omega[..., 0], omega[..., 1], omega[..., 2]
-    zero = xp.zeros_like(x)
-    k = xp.stack([xp.stack([zero, -z, y], -1), xp.stack([z, zero, -x], -1), xp.stack([-y, x, zero], -1)], -2)
+    k = geometry.skew(omega, xp)
     return xp.eye(3) + a * k + b * (k @ k)
 
 
