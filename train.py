@@ -182,6 +182,21 @@ def build_parser() -> argparse.ArgumentParser:
         "--online-fraction", type=float, default=None, help="share of online actions (paper: 0.3)"
     )
     ap.add_argument(
+        "--online-candidates",
+        type=int,
+        default=None,
+        help="(point, direction) candidates the online sampler scores per state (cpu preset 32, gpu 64)",
+    )
+    ap.add_argument(
+        "--online-sampler",
+        choices=["part", "loop"],
+        default=None,
+        help="part (default): candidates on the acted part, ranked by the camera-frame Omega; loop: "
+        "candidates on the acted part and the static body, ranked and filtered as the AD loop does "
+        "(local-frame Omega, confidence >= 0.1, Omega >= 0.02), so the loop's own choices, its "
+        "mistakes on static points included, are what the engine labels",
+    )
+    ap.add_argument(
         "--time-budget",
         type=float,
         default=None,
@@ -246,6 +261,8 @@ def main(argv: list[str] | None = None) -> int:
             "all_categories": args.all_categories or None,
             "online_after": args.online_after,
             "online_fraction": args.online_fraction,
+            "online_candidates": args.online_candidates,
+            "online_sampler": args.online_sampler,
             "static_fraction": args.static_fraction,
             "joint_fraction": args.joint_fraction,
             "init": args.init,

@@ -89,7 +89,12 @@ def main(argv: list[str] | None = None) -> int:
                 # Loop variables bound as defaults: each jit closes over this iteration's values.
                 def online(params, key, engine=engine, lib=lib, b=b, k=k, propose=propose):
                     return training.generate_online(
-                        engine, key, lib, b, k, lambda kk, cloud, valid: propose(params, kk, cloud, valid)
+                        engine,
+                        key,
+                        lib,
+                        b,
+                        k,
+                        lambda kk, cloud, part, static: propose(params, kk, cloud, part, static),
                     )
 
                 gen = jax.jit(online, out_shardings=sharded)

@@ -49,6 +49,9 @@ class TrainingError(RuntimeError):
     """A training run cannot go on (non-finite loss, incompatible resume); the message says why and what to do."""
 
 
+ONLINE_SAMPLERS = ("part", "loop")  # TrainConfig.online_sampler
+
+
 # ---------------------------------------------------------------------------------------------
 # Configuration
 # ---------------------------------------------------------------------------------------------
@@ -115,11 +118,22 @@ class TrainConfig:
     online_fraction: float = 0.3  # share of each state's actions chosen by the model's movability
     online_candidates: int = 32  # candidate (point, direction) pairs scored per state
     online_temperature: float = 0.3  # softmax temperature over movability (paper, Eq. 8)
+    # Which candidates the online sampler scores, and how (make_proposer): "part" (points of the acted
+    # part, the camera-frame Omega) or "loop" (points of the acted part AND the static body, the AD
+    # loop's local-frame Omega and its confidence / movability filters): the actions the loop would
+    # choose, including those on static points it wrongly holds movable, get the engine's labels.
+    online_sampler: str = "part"
     chunk: int | None = None  # engine vmap chunk (device memory)
     time_budget_s: float | None = None  # wall seconds for this invocation; sets the schedule's horizon
     model: Any = field(default_factory=MotionPriorConfig.small)  # the task's network config
     loss: LossConfig = field(default_factory=LossConfig)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
+
+    def __post_init__(self):
+        if self.online_sampler not in ONLINE_SAMPLERS:
+            raise ValueError(
+                f"TrainConfig.online_sampler must be one of {ONLINE_SAMPLERS}, got {self.online_sampler!r}"
+            )
 
     @property
     def pairs_per_step(self) -> int:
@@ -496,21 +510,34 @@ def make_eval_step(model, cfg: TrainConfig) -> Callable:
 
 
 def make_proposer(model: MotionPrior, cfg: TrainConfig) -> Callable:
-    """``propose(params, key, cloud, part_points) -> (cloud_index (B, K), direction (B, K, 3), use (B, K))``.
+    """``propose(params, key, cloud, part_points, static_points) -> (cloud_index (B, K), direction
+    (B, K, 3), use (B, K), static (B, K))``, camera frame.
 
-    For each state, ``online_candidates`` random (point of the acted part, direction on the sphere)
-    pairs are scored with the model's movability Omega = ||I - T||_F (paper, Eq. 7); the first
-    ``round(online_fraction K)`` actions are drawn from softmax(Omega / temperature) over them (Eq. 8),
-    the others stay uniform (``use`` False). ``part_points`` (B, N) bool marks the cloud points of the
-    acted part (the sampler knows it; the model does not see it).
+    For each state, ``online_candidates`` random (point, direction on the sphere) pairs are scored by
+    the model, and the first ``round(online_fraction K)`` actions are drawn from softmax(Omega /
+    temperature) over them (Eq. 8); the others stay the engine's (``use`` False). ``part_points`` and
+    ``static_points`` (B, N) bool mark the cloud points of the acted part and of the static body (the
+    sampler knows them; the model does not see them). ``static`` marks chosen points of the static body.
+
+    - ``online_sampler="part"``: points of the acted part, Omega of the camera-frame T.
+    - ``"loop"``: points of the acted part or the static body (the engine simulates one part per state,
+      so another part's points are not candidates), Omega of the local-frame motion at p and the AD
+      loop's filters (:func:`online_logits`): the choice the loop makes at a part's first step, whose
+      mistakes (a static point held movable, a pull predicted to move a part much farther than it does)
+      are then labelled by the engine.
     """
+    from mjx_iad.anticipation import AnticipationConfig, movability
+
     k_online = int(round(cfg.online_fraction * cfg.actions_per_state))
     c = cfg.online_candidates
+    loop = cfg.online_sampler == "loop"
+    loop_cfg = AnticipationConfig(temperature=cfg.online_temperature)
 
-    def propose(params, key, cloud, part_points):
+    def propose(params, key, cloud, part_points, static_points):
         b, n = part_points.shape
         k_pt, k_dir, k_pick = jax.random.split(key, 3)
-        weights = part_points.astype(jnp.float32) + 1e-9
+        region = (part_points | static_points) if loop else part_points
+        weights = region.astype(jnp.float32) + 1e-9
         idx = jax.vmap(lambda kk, w: jax.random.choice(kk, n, (c,), p=w / jnp.sum(w)))(
             jax.random.split(k_pt, b), weights
         )  # (B, C)
@@ -521,25 +548,45 @@ def make_proposer(model: MotionPrior, cfg: TrainConfig) -> Callable:
             {"params": params}, cloud.xyz, cloud.features, train=False, method=MotionPrior.encode
         )
         motion = model.apply({"params": params}, feats, idx, p, u, method=MotionPrior.motion)
-        omega = jnp.linalg.norm(jnp.eye(4) - motion.transform, axis=(-2, -1))  # (B, C)
-        logits = jax.lax.stop_gradient(omega) / cfg.online_temperature
+        if loop:
+            omega = movability(motion.rotation, motion.local_translation, motion.transform, "local")
+            logits = online_logits(omega, motion.confidence, loop_cfg)  # (B, C)
+        else:
+            omega = jnp.linalg.norm(jnp.eye(4) - motion.transform, axis=(-2, -1))  # (B, C)
+            logits = omega / cfg.online_temperature
+        logits = jax.lax.stop_gradient(logits)
         pick = jax.random.categorical(k_pick, logits[:, None, :], axis=-1, shape=(b, k_online))  # (B, K_on)
         k = cfg.actions_per_state
-        chosen_idx = jnp.zeros((b, k), jnp.int32).at[:, :k_online].set(jnp.take_along_axis(idx, pick, axis=1))
+        chosen = jnp.take_along_axis(idx, pick, axis=1)  # (B, K_on)
+        chosen_idx = jnp.zeros((b, k), jnp.int32).at[:, :k_online].set(chosen)
         chosen_u = jnp.zeros((b, k, 3)).at[:, :k_online].set(jnp.take_along_axis(u, pick[..., None], axis=1))
         use = jnp.broadcast_to(jnp.arange(k) < k_online, (b, k))
-        return chosen_idx, chosen_u, use
+        static = use & jnp.take_along_axis(static_points & ~part_points, chosen_idx, axis=1)
+        return chosen_idx, chosen_u, use, static
 
     return propose
+
+
+def online_logits(omega, confidence, loop_cfg):
+    """(B, C) logits of softmax(Omega / T) over the candidates the AD loop keeps (confidence >=
+    ``min_confidence`` and Omega >= ``min_movability``: :func:`mjx_iad.anticipation.passes_filters`),
+    -inf for the others; a state where none passes draws among all its candidates."""
+    from mjx_iad.anticipation import passes_filters
+
+    keep = passes_filters(confidence, omega, loop_cfg)  # (B, C)
+    z = omega / loop_cfg.temperature
+    return jnp.where(keep.any(axis=-1, keepdims=True), jnp.where(keep, z, -jnp.inf), z)
 
 
 def generate_online(engine, key: jax.Array, lib, num_states: int, actions_per_state: int, propose: Callable):
     """The engine's batch (as ``Engine.generate``) with some actions chosen by ``propose``.
 
     The engine's stages run as in :meth:`Engine.generate` (state, observation, uniform actions); then
-    ``propose(key, cloud (B,), part_points (B, N)) -> (cloud_index, direction, use)`` (camera frame)
-    replaces the non-static actions where ``use`` is set by the chosen cloud point (its world position
-    and normal) and direction, and the engine simulates and labels all K actions.
+    ``propose(key, cloud (B,), part_points (B, N), static_points (B, N)) -> (cloud_index, direction,
+    use, static)`` (camera frame) replaces the non-static actions where ``use`` is set by the chosen
+    cloud point (its world position and normal), direction and static flag (a chosen point of the
+    static body is labelled as the engine's static actions are: identity, the weld off), and the engine
+    simulates and labels all K actions.
     """
     keys = jax.random.split(key, num_states + 1)
 
@@ -551,7 +598,8 @@ def generate_online(engine, key: jax.Array, lib, num_states: int, actions_per_st
 
     st, cloud, actions = jax.vmap(observe_one)(keys[1:])
     part_points = jax.vmap(lambda sub, body: sub[body])(st.subtree, cloud.body)  # (B, N)
-    idx, u_c, use = propose(keys[0], cloud, part_points)
+    static_points = jax.vmap(lambda sb, body: sb[body])(st.static_body, cloud.body)  # (B, N)
+    idx, u_c, use, static = propose(keys[0], cloud, part_points, static_points)
     use = use & ~actions.static
     r_wc = st.camera_rotation  # (B, 3, 3): p_w = R_wc p_c + eye
     p_w = jnp.einsum("bij,bkj->bki", r_wc, jnp.take_along_axis(cloud.xyz, idx[..., None], axis=1))
@@ -563,6 +611,7 @@ def generate_online(engine, key: jax.Array, lib, num_states: int, actions_per_st
         position=pick(p_w, actions.position),
         normal=pick(n_w, actions.normal),
         direction=pick(u_w, actions.direction),
+        static=jnp.where(use, static, actions.static),
         valid=actions.valid | use,
     )
     return jax.vmap(engine.act, in_axes=(None, 0, 0, 0))(lib, st, cloud, actions)
@@ -931,7 +980,9 @@ def train(cfg: TrainConfig, resume: bool = False, log=print, progress: bool = Tr
             library,
             cfg.states,
             cfg.actions_per_state,
-            lambda k, cloud, part_points: propose(params, k, cloud, part_points),
+            lambda k, cloud, part_points, static_points: propose(
+                params, k, cloud, part_points, static_points
+            ),
         )
 
     gen_online = jax.jit(gen_online, out_shardings=sharded)

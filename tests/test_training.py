@@ -279,16 +279,16 @@ def _losses(run_dir):
 
 @pytest.mark.slow
 def test_resume_gives_the_same_next_losses(tmp_path, compile_cache):
-    """A run stopped after step 3 and resumed reproduces the uninterrupted run's losses (online steps
-    included). The stopped run's folder is moved first (as a run carried back from the device is): the
+    """A run stopped after step 3 and resumed reproduces the uninterrupted run's losses (online steps of
+    the loop sampler included). The stopped run's folder is moved first (as a run carried back from the device is): the
     CLI's --resume continues in the folder it is given, not the one recorded in its config."""
     import shutil
 
     import train as train_cli
 
-    full = tiny_config(tmp_path / "full")
+    full = tiny_config(tmp_path / "full", online_sampler="loop")
     training.train(full, progress=False, log=lambda *a: None)
-    part = tiny_config(tmp_path / "part")
+    part = tiny_config(tmp_path / "part", online_sampler="loop")
     training.train(dataclasses.replace(part, steps=3), progress=False, log=lambda *a: None)
     moved = tmp_path / "moved" / "run"
     shutil.move(tmp_path / "part" / "run", moved)
@@ -515,6 +515,63 @@ def test_moving_weight_flag_reaches_the_loss_and_bad_uses_are_refused(tmp_path, 
     with pytest.raises(SystemExit):
         train_cli.main(["--confidence", "ignored", "--out", str(tmp_path / "j")])
     assert not any((tmp_path / name).exists() for name in "hij")
+
+
+def test_online_logits_are_the_loops_filters_and_softmax():
+    """The loop sampler's choice is the AD loop's first-step rule: candidates failing the confidence or
+    movability filter never drawn, the rest with softmax(Omega / T) (anticipation's numpy helpers);
+    a state where none passes draws among all of them."""
+    from mjx_iad.anticipation import AnticipationConfig, passes_filters, softmax_probabilities
+
+    rng = np.random.default_rng(0)
+    cfg = AnticipationConfig()
+    omega = rng.uniform(0.0, 0.6, (3, 50)).astype(np.float32)
+    confidence = rng.uniform(0.0, 1.0, (3, 50)).astype(np.float32)
+    confidence[2] = 0.05  # state 2: nothing passes
+    logits = np.asarray(training.online_logits(jnp.asarray(omega), jnp.asarray(confidence), cfg))
+    for b in range(2):
+        keep = passes_filters(confidence[b], omega[b], cfg)
+        assert 0 < keep.sum() < 50
+        assert np.isneginf(logits[b][~keep]).all()
+        np.testing.assert_allclose(
+            np.asarray(jax.nn.softmax(logits[b]))[keep],
+            softmax_probabilities(omega[b][keep], cfg.temperature),
+            rtol=1e-5,
+        )
+    np.testing.assert_allclose(logits[2], omega[2] / cfg.temperature, rtol=1e-6)
+
+
+@pytest.mark.parametrize("sampler", ["part", "loop"])
+def test_online_proposals_come_from_the_samplers_region(sampler, cabinet_batch):
+    """``part`` proposes points of the acted part only; ``loop`` points of the part or the static body,
+    never of another part (the engine does not simulate it in that state), flagged static exactly on
+    the static body."""
+    cfg = dataclasses.replace(
+        training.preset("cpu"),
+        points=N,
+        actions_per_state=16,
+        online_fraction=1.0,
+        online_candidates=512,
+        online_sampler=sampler,
+    )
+    model = MotionPrior(cfg.model)
+    params = training.init_state(model, training.make_optimizer(cfg), cfg).params
+    cloud = jax.tree_util.tree_map(jnp.asarray, cabinet_batch.cloud)
+    part = np.asarray(cabinet_batch.mask[:, 0])  # (B, N): the drawer (no static actions in this batch)
+    other = ~part & (np.arange(N) % 2 == 0)  # pretend half the carcass is another part
+    static = ~part & ~other
+    idx, u, use, flag = jax.jit(training.make_proposer(model, cfg))(
+        params, jax.random.PRNGKey(1), cloud, jnp.asarray(part), jnp.asarray(static)
+    )
+    idx, u, use, flag = (np.asarray(x) for x in (idx, u, use, flag))
+    assert use.all() and idx.shape == (B, 16)
+    np.testing.assert_allclose(np.linalg.norm(u, axis=-1), 1.0, rtol=1e-5)
+    on_part, on_static = np.take_along_axis(part, idx, 1), np.take_along_axis(static, idx, 1)
+    np.testing.assert_array_equal(flag, on_static)
+    if sampler == "part":
+        assert on_part.all()
+    else:
+        assert (on_part | on_static).all() and on_static.any()
 
 
 def test_static_fraction_reaches_the_engine():
