@@ -40,14 +40,21 @@ def main() -> int:
     from jax.sharding import PartitionSpec as P
 
     from mjx_iad import training
-    from mjx_iad.model import MotionPrior
+    from mjx_iad.model import MotionPrior, MotionPriorConfig
     from mjx_iad.observe.camera import CameraConfig
     from mjx_iad.observe.pointcloud import PointCloudConfig
     from mjx_iad.sim.interaction import Engine, EngineConfig
     from mjx_iad.sim.library import LibraryConfig, build_library, to_device
 
     n, b, k = 128, 4, 2
-    cfg = dataclasses.replace(training.preset("cpu"), points=n, states=b, actions_per_state=k, warmup_steps=1)
+    cfg = dataclasses.replace(
+        training.preset("cpu"),
+        points=n,
+        states=b,
+        actions_per_state=k,
+        warmup_steps=1,
+        model=MotionPriorConfig.tiny(),  # the check is the sharding, not the network: compile the smallest
+    )
     lib, _ = build_library([Path(args.model_xml).parent], LibraryConfig(num_points=1024))
     engine = Engine(
         EngineConfig(camera=CameraConfig(height=32, width=32), cloud=PointCloudConfig(num_points=n))

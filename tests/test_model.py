@@ -884,7 +884,12 @@ def test_training_gradients_are_finite_and_orders_shuffle_per_key(loss_and_grad,
 
 
 def test_config_json_round_trip_and_clear_errors():
-    for cfg in (MotionPriorConfig(), MotionPriorConfig.small(), MotionPriorConfig.base()):
+    for cfg in (
+        MotionPriorConfig(),
+        MotionPriorConfig.small(),
+        MotionPriorConfig.tiny(),
+        MotionPriorConfig.base(),
+    ):
         assert MotionPriorConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
     with pytest.raises(InputError, match="unknown keys"):
         MotionPriorConfig.from_dict({"backbone": {"channels": 3}})

@@ -70,6 +70,7 @@ def tiny_config(tmp, **kw) -> training.TrainConfig:
         online_after=3,
         online_candidates=4,
         warmup_steps=2,
+        model=MotionPriorConfig.tiny(),  # these runs test the loop around the network, not its learning
     )
     return dataclasses.replace(base, **kw)
 
@@ -463,7 +464,7 @@ def test_motion_head_flag_and_a_joint_head_that_does_not_match_the_engine(tmp_pa
     assert (
         train_cli.main(["--motion-head", "joint", "--model", "where2act", "--out", str(tmp_path / "b")]) == 2
     )
-    model = MotionPriorConfig.small()
+    model = MotionPriorConfig.tiny()
     joint = dataclasses.replace(
         model, heads=dataclasses.replace(model.heads, motion="joint", action_distance=0.1)
     )
@@ -553,6 +554,7 @@ def test_online_proposals_come_from_the_samplers_region(sampler, cabinet_batch):
         online_fraction=1.0,
         online_candidates=512,
         online_sampler=sampler,
+        model=MotionPriorConfig.tiny(),
     )
     model = MotionPrior(cfg.model)
     params = training.init_state(model, training.make_optimizer(cfg), cfg).params
@@ -614,7 +616,9 @@ def test_the_same_loop_trains_the_baselines_networks(task, tmp_path, compile_cac
 
     spec = tasks.get(task)
     cfg = dataclasses.replace(
-        tiny_config(tmp_path, steps=3, validate_every=3), task=task, model=spec.model_config("small")
+        tiny_config(tmp_path, steps=3, validate_every=3),
+        task=task,
+        model=dataclasses.replace(spec.model_config("small"), backbone=MotionPriorConfig.tiny().backbone),
     )
     summary = training.train(cfg, progress=False, log=lambda *a: None)
     assert summary["step"] == 3 and set(summary["validation"]) == set(spec.validation)

@@ -230,6 +230,26 @@ class MotionPriorConfig:
         )
 
     @classmethod
+    def tiny(cls) -> MotionPriorConfig:
+        """Plumbing preset (N % 4 == 0): two stages of one block, heads of one layer. It learns little;
+        it is for tests of what wraps the network (training loop, resume, sharding, export), where
+        the small network's compile time dominates on 2 CPU cores."""
+        return cls(
+            backbone=BackboneConfig(
+                grid_size=0.05,
+                stem_channels=16,
+                encoder_channels=(16, 32),
+                encoder_depths=(1, 1),
+                encoder_heads=(1, 2),
+                decoder_channels=(16,),
+                decoder_depths=(1,),
+                decoder_heads=(1,),
+                patch_size=64,
+            ),
+            heads=HeadConfig(motion_hidden=(32,), mask_hidden=(16,)),
+        )
+
+    @classmethod
     def base(cls) -> MotionPriorConfig:
         """GPU preset for N = 4096 (N % 64 == 0): the default network in bf16 compute, 3.27M parameters
         (12.5 MiB in float32), the scale of the measured 2.66M-parameter PTv3-lite probe."""
