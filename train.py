@@ -192,9 +192,10 @@ def build_parser() -> argparse.ArgumentParser:
         choices=["part", "loop"],
         default=None,
         help="part (default): candidates on the acted part, ranked by the camera-frame Omega; loop: "
-        "candidates on the acted part and the static body, ranked and filtered as the AD loop does "
-        "(local-frame Omega, confidence >= 0.1, Omega >= 0.02), so the loop's own choices, its "
-        "mistakes on static points included, are what the engine labels",
+        "candidates on the acted part and the static body, ranked by the local-frame Omega and "
+        "filtered by the AD loop's confidence and movability floors (AnticipationConfig), so choices "
+        "close to the loop's own, its mistakes on static points included, are what the engine labels; "
+        "new runs only",
     )
     ap.add_argument(
         "--time-budget",
@@ -327,6 +328,9 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"train: error: {flag} is for new motion_prior runs", file=sys.stderr)
                 return 2
             cfg = dataclasses.replace(cfg, augment=dataclasses.replace(cfg.augment, **{field: value}))
+    if args.resume and (args.online_sampler is not None or args.online_candidates is not None):
+        print("train: error: --online-sampler and --online-candidates are for new runs", file=sys.stderr)
+        return 2
     try:  # before any work; train() checks the same
         training.check_augment(cfg)
     except training.TrainingError as e:
@@ -352,6 +356,7 @@ def main(argv: list[str] | None = None) -> int:
         ("--log-every", cfg.log_every),
         ("--checkpoint-every", cfg.checkpoint_every),
         ("--validate-every", cfg.validate_every),
+        ("--online-candidates", cfg.online_candidates),
     ):
         if v < 1:
             print(f"train: error: {flag} must be positive (got {v})", file=sys.stderr)

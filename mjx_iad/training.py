@@ -130,10 +130,9 @@ class TrainConfig:
     augment: AugmentConfig = field(default_factory=AugmentConfig)
 
     def __post_init__(self):
-        if self.online_sampler not in ONLINE_SAMPLERS:
-            raise ValueError(
-                f"TrainConfig.online_sampler must be one of {ONLINE_SAMPLERS}, got {self.online_sampler!r}"
-            )
+        from converters.errors import require_choice
+
+        require_choice(self.online_sampler, ONLINE_SAMPLERS, "TrainConfig.online_sampler", "sampler")
 
     @property
     def pairs_per_step(self) -> int:
@@ -522,9 +521,13 @@ def make_proposer(model: MotionPrior, cfg: TrainConfig) -> Callable:
     - ``online_sampler="part"``: points of the acted part, Omega of the camera-frame T.
     - ``"loop"``: points of the acted part or the static body (the engine simulates one part per state,
       so another part's points are not candidates), Omega of the local-frame motion at p and the AD
-      loop's filters (:func:`online_logits`): the choice the loop makes at a part's first step, whose
-      mistakes (a static point held movable, a pull predicted to move a part much farther than it does)
-      are then labelled by the engine.
+      loop's first-stage filters (:func:`online_logits`; the loop's DBSCAN noise removal is not
+      repeated): close to the choice the loop makes at a part's first step, whose mistakes (a static
+      point held movable, a pull predicted to move a part much farther than it does) are then
+      labelled by the engine.
+
+    A pick whose point lies outside the region (the region had no point in this cloud, so the draw
+    fell anywhere) keeps the engine's action (``use`` False).
     """
     from mjx_iad.anticipation import AnticipationConfig, movability
 
@@ -560,17 +563,19 @@ def make_proposer(model: MotionPrior, cfg: TrainConfig) -> Callable:
         chosen = jnp.take_along_axis(idx, pick, axis=1)  # (B, K_on)
         chosen_idx = jnp.zeros((b, k), jnp.int32).at[:, :k_online].set(chosen)
         chosen_u = jnp.zeros((b, k, 3)).at[:, :k_online].set(jnp.take_along_axis(u, pick[..., None], axis=1))
-        use = jnp.broadcast_to(jnp.arange(k) < k_online, (b, k))
+        use = (jnp.arange(k) < k_online) & jnp.take_along_axis(region, chosen_idx, axis=1)  # (B, K)
         static = use & jnp.take_along_axis(static_points & ~part_points, chosen_idx, axis=1)
         return chosen_idx, chosen_u, use, static
 
     return propose
 
 
-def online_logits(omega, confidence, loop_cfg):
-    """(B, C) logits of softmax(Omega / T) over the candidates the AD loop keeps (confidence >=
-    ``min_confidence`` and Omega >= ``min_movability``: :func:`mjx_iad.anticipation.passes_filters`),
-    -inf for the others; a state where none passes draws among all its candidates."""
+def online_logits(omega: jax.Array, confidence: jax.Array, loop_cfg) -> jax.Array:
+    """(B, C) logits of softmax(Omega / T) over the candidates the AD loop's first filtering stage
+    keeps (confidence >= ``min_confidence`` and Omega >= ``min_movability``:
+    :func:`mjx_iad.anticipation.passes_filters`), -inf for the others. ``omega`` and ``confidence``
+    are (B, C); ``loop_cfg`` an :class:`~mjx_iad.anticipation.AnticipationConfig`. A state where none
+    passes draws among all its candidates (the loop would stop there; training still needs actions)."""
     from mjx_iad.anticipation import passes_filters
 
     keep = passes_filters(confidence, omega, loop_cfg)  # (B, C)

@@ -576,6 +576,41 @@ def test_online_proposals_come_from_the_samplers_region(sampler, cabinet_batch):
         assert (on_part | on_static).all() and on_static.any()
 
 
+def test_online_sampler_flags_reach_the_config_and_bad_uses_are_refused(tmp_path, monkeypatch):
+    """--online-sampler / --online-candidates reach a new run's config (and its JSON); a config saved
+    before the sampler existed loads with the old one; a bad value, a non-positive count and either
+    flag on --resume are refused."""
+    import json
+
+    import train as train_cli
+    from converters.errors import InputError
+
+    seen = {}
+
+    def fake_train(cfg, resume=False, progress=True):
+        seen["cfg"] = cfg
+        raise training.TrainingError("stopped by the test")
+
+    monkeypatch.setattr(training, "train", fake_train)
+    argv = ["--online-sampler", "loop", "--online-candidates", "256", "--preset", "cpu"]
+    assert train_cli.main([*argv, "--out", str(tmp_path / "a")]) == 1
+    cfg = training.TrainConfig.from_dict(seen["cfg"].to_dict())
+    assert (cfg.online_sampler, cfg.online_candidates) == ("loop", 256)
+    assert train_cli.main(["--online-candidates", "0", "--preset", "cpu", "--out", str(tmp_path / "b")]) == 2
+    old = training.TrainConfig().to_dict()
+    del old["online_sampler"]
+    assert training.TrainConfig.from_dict(old).online_sampler == "part"
+    with pytest.raises(InputError, match="unknown sampler 'camera'"):
+        training.TrainConfig(online_sampler="camera")
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").write_text(json.dumps({"train": training.TrainConfig(out=str(run)).to_dict()}))
+    for flag, value in (("--online-sampler", "loop"), ("--online-candidates", "64")):
+        seen.clear()
+        assert train_cli.main(["--resume", "--out", str(run), flag, value]) == 2
+        assert not seen
+
+
 def test_static_fraction_reaches_the_engine():
     assert training.make_engine(training.TrainConfig(static_fraction=0.3)).cfg.static_fraction == 0.3
     assert training.make_engine(training.TrainConfig()).cfg.static_fraction == EngineConfig().static_fraction
