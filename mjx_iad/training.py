@@ -551,12 +551,9 @@ def make_proposer(model: MotionPrior, cfg: TrainConfig) -> Callable:
             {"params": params}, cloud.xyz, cloud.features, train=False, method=MotionPrior.encode
         )
         motion = model.apply({"params": params}, feats, idx, p, u, method=MotionPrior.motion)
-        if loop:
-            omega = movability(motion.rotation, motion.local_translation, motion.transform, "local")
-            logits = online_logits(omega, motion.confidence, loop_cfg)  # (B, C)
-        else:
-            omega = jnp.linalg.norm(jnp.eye(4) - motion.transform, axis=(-2, -1))  # (B, C)
-            logits = omega / cfg.online_temperature
+        frame = "local" if loop else "camera"
+        omega = movability(motion.rotation, motion.local_translation, motion.transform, frame)  # (B, C)
+        logits = online_logits(omega, motion.confidence, loop_cfg) if loop else omega / cfg.online_temperature
         logits = jax.lax.stop_gradient(logits)
         pick = jax.random.categorical(k_pick, logits[:, None, :], axis=-1, shape=(b, k_online))  # (B, K_on)
         k = cfg.actions_per_state
@@ -564,7 +561,7 @@ def make_proposer(model: MotionPrior, cfg: TrainConfig) -> Callable:
         chosen_idx = jnp.zeros((b, k), jnp.int32).at[:, :k_online].set(chosen)
         chosen_u = jnp.zeros((b, k, 3)).at[:, :k_online].set(jnp.take_along_axis(u, pick[..., None], axis=1))
         use = (jnp.arange(k) < k_online) & jnp.take_along_axis(region, chosen_idx, axis=1)  # (B, K)
-        static = use & jnp.take_along_axis(static_points & ~part_points, chosen_idx, axis=1)
+        static = use & jnp.take_along_axis(static_points, chosen_idx, axis=1)  # part and static are disjoint
         return chosen_idx, chosen_u, use, static
 
     return propose
