@@ -167,6 +167,22 @@ def build_parser() -> argparse.ArgumentParser:
         "(mjx_iad.training.roll_about_optical_axis); motion_prior only",
     )
     ap.add_argument(
+        "--mask-head",
+        choices=["split", "relational"],
+        default=None,
+        help="motion_prior only: split reads concat(F_i, F_p) through an MLP whose first layer is split "
+        "per state and per action (default); relational adds a learned similarity of F_i and F_p and "
+        "the offset of each point from p to that layer (mjx_iad.model.heads.MaskHead). With --init from "
+        "a split bundle, pass --init-partial",
+    )
+    ap.add_argument(
+        "--init-partial",
+        action="store_true",
+        help="with --init: parameters of this run's network that the bundle lacks (e.g. those "
+        "--mask-head relational adds to a split bundle) start fresh instead of failing; differing "
+        "shapes are still refused",
+    )
+    ap.add_argument(
         "--init",
         default=None,
         help="motion-prior bundle (e.g. assets/checkpoints/motion_prior) whose parameters start the run "
@@ -267,6 +283,7 @@ def main(argv: list[str] | None = None) -> int:
             "static_fraction": args.static_fraction,
             "joint_fraction": args.joint_fraction,
             "init": args.init,
+            "init_partial": args.init_partial or None,
             "chunk": args.chunk,
         }
         from mjx_iad import tasks
@@ -292,6 +309,18 @@ def main(argv: list[str] | None = None) -> int:
         overrides["model"] = dataclasses.replace(
             model_cfg, heads=dataclasses.replace(model_cfg.heads, motion=args.motion_head)
         )
+
+    if args.mask_head is not None:
+        if args.resume or args.model != "motion_prior":
+            print("train: error: --mask-head is for new motion_prior runs", file=sys.stderr)
+            return 2
+        model_cfg = overrides.get("model") or cfg.model
+        overrides["model"] = dataclasses.replace(
+            model_cfg, heads=dataclasses.replace(model_cfg.heads, mask=args.mask_head)
+        )
+    if args.init_partial and (args.resume or not args.init):
+        print("train: error: --init-partial goes with --init, on a new run", file=sys.stderr)
+        return 2
 
     if args.grid_size is not None:
         if args.resume or args.model != "motion_prior":

@@ -77,7 +77,7 @@ def first_step(prior, prep, directions: np.ndarray, seed: int) -> dict:
     on_static = np.repeat(static[scores["cloud_index"]], directions.shape[0])
     shares = static_shares(on_static, scores["confidence"].reshape(-1), scores["movability"].reshape(-1), cfg)
     points = point_shares(static[scores["cloud_index"]], scores["confidence"], scores["movability"], cfg)
-    logits = prior.masks(scores["_features"][None])  # (N as p, N)
+    logits = prior.masks(scores["_features"][None], cloud.xyz[None])  # (N as p, N)
     part = prep.scene.part_of_body[np.asarray(cloud.body) + 1]  # (N,) movable part body, <= 0 static
     return {"static_points": float(static.mean()), **shares, **points, **mask_measures(logits > 0, part)}
 

@@ -152,7 +152,7 @@ def main(argv: list[str] | None = None) -> int:
     tx = training.make_optimizer(cfg)
     state = training.init_state(model, tx, cfg)
     if args.init:
-        state = training.initial_parameters(state, tx, cfg)
+        state, _ = training.initial_parameters(state, tx, cfg)
     rows: list[dict] = []
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:

@@ -86,7 +86,9 @@ def predict(bundle, batch):
         batch.direction,
         method=MotionPrior.motion,
     )
-    logits = model.apply({"params": params}, features, batch.cloud_index, method=MotionPrior.mask)
+    logits = model.apply(
+        {"params": params}, features, batch.cloud_index, batch.cloud.xyz, method=MotionPrior.mask
+    )
     return motion, logits
 
 

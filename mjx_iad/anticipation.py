@@ -500,16 +500,19 @@ class Prior:
             motion_features=motion_features(rot, trans, cfg.rotation_scale, cfg.translation_scale),
         )
 
-    def _mask_logits(self, params, features):
+    def _mask_logits(self, params, features, xyz):
         from mjx_iad.model.motion_prior import MotionPrior
 
         n = features.shape[1]
-        return self.model.apply({"params": params}, features, jnp.arange(n)[None], method=MotionPrior.mask)
+        return self.model.apply(
+            {"params": params}, features, jnp.arange(n)[None], xyz, method=MotionPrior.mask
+        )
 
-    def masks(self, features) -> np.ndarray:
-        """(1, N, d) F of one state -> (N, N) mask logits with every point as the action point (row p):
-        the mask does not depend on the direction. For diagnostics (``bench/first_step.py``)."""
-        return np.asarray(self._masks(self.params, jnp.asarray(features)))[0]
+    def masks(self, features, xyz) -> np.ndarray:
+        """(1, N, d) F and (1, N, 3) camera-frame points of one state -> (N, N) mask logits with every
+        point as the action point (row p): the mask does not depend on the direction. For diagnostics
+        (``bench/first_step.py``)."""
+        return np.asarray(self._masks(self.params, jnp.asarray(features), jnp.asarray(xyz, jnp.float32)))[0]
 
     def _advance(self, params, features, xyz, normal, point, transform, allowed):
         """Predicted mask of the chosen action and the next state S_{t+1}.
@@ -520,7 +523,9 @@ class Prior:
         """
         from mjx_iad.model.motion_prior import MotionPrior
 
-        logits = self.model.apply({"params": params}, features, point[:, None], method=MotionPrior.mask)[:, 0]
+        logits = self.model.apply({"params": params}, features, point[:, None], xyz, method=MotionPrior.mask)[
+            :, 0
+        ]
         n = xyz.shape[1]
         is_point = jnp.arange(n)[None, :] == point[:, None]
         mask = ((logits > 0) & allowed) | is_point  # (B, N)

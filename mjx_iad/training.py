@@ -114,6 +114,9 @@ class TrainConfig:
     # paper's u uniform on the sphere).
     joint_fraction: float = 0.0
     init: str | None = None  # a motion-prior bundle whose parameters start the run (fine-tuning)
+    # with init: parameters of this run's network that the bundle lacks (a head option it did not
+    # have, e.g. HeadConfig.mask = "relational") keep their fresh initialisation instead of failing
+    init_partial: bool = False
     online_after: int = 100  # steps of uniform actions before online sampling starts
     online_fraction: float = 0.3  # share of each state's actions chosen by the model's movability
     online_candidates: int = 32  # candidate (point, direction) pairs scored per state
@@ -258,36 +261,47 @@ def init_state(model, tx: optax.GradientTransformation, cfg: TrainConfig) -> Tra
     )
 
 
-def initial_parameters(state: TrainState, tx: optax.GradientTransformation, cfg: TrainConfig) -> TrainState:
+def initial_parameters(
+    state: TrainState, tx: optax.GradientTransformation, cfg: TrainConfig
+) -> tuple[TrainState, list[str]]:
     """``state`` with the parameters of the bundle ``cfg.init`` and a fresh optimiser state (fine-tuning).
 
     The bundle must hold the same network as ``cfg.model`` (task and parameter shapes); otherwise a
-    :class:`TrainingError` names the bundle and the first differing parameter.
+    :class:`TrainingError` names the bundle and the first differing parameter. With
+    ``cfg.init_partial`` the run's parameters that the bundle lacks keep their values in ``state``
+    (its fresh initialisation); a shape that differs, or a bundle parameter the run has no place
+    for, is still refused. Returns (state, names of the parameters kept fresh).
     """
     from mjx_iad.model import checkpoint as model_checkpoint
 
     loaded = model_checkpoint.load(cfg.init, task=cfg.task)
     ours = jax.tree_util.tree_flatten_with_path(state.params)[0]
     theirs = dict(jax.tree_util.tree_flatten_with_path(loaded.params)[0])
+    fresh = []
     for path, leaf in ours:
         other = theirs.get(path)
-        if other is None or other.shape != leaf.shape:
-            name = jax.tree_util.keystr(path)
+        name = jax.tree_util.keystr(path)
+        if other is None and cfg.init_partial:
+            fresh.append(name)
+        elif other is None or other.shape != leaf.shape:
             found = "missing" if other is None else f"shape {other.shape}"
+            hint = "" if other is not None else " (or --init-partial to start the parameters it lacks fresh)"
             raise TrainingError(
                 f"--init {cfg.init}: parameter {name} is {found} there, {leaf.shape} in this run's network; "
-                "pass a bundle of the same --model and --size"
+                f"pass a bundle of the same --model and --size{hint}"
             )
-    if len(theirs) != len(ours):
+    extra = sorted(jax.tree_util.keystr(path) for path in set(theirs) - {path for path, _ in ours})
+    if extra:
         raise TrainingError(
-            f"--init {cfg.init}: the bundle has {len(theirs)} parameters, this run's network {len(ours)}; "
-            "pass a bundle of the same --model and --size"
+            f"--init {cfg.init}: the bundle has {len(theirs)} parameters, this run's network {len(ours)} "
+            f"(e.g. {extra[0]} has no place in it); pass a bundle of the same "
+            "--model and --size"
         )
     params = jax.tree_util.tree_unflatten(
         jax.tree_util.tree_structure(state.params),
-        [jnp.asarray(theirs[path], leaf.dtype) for path, leaf in ours],
+        [leaf if path not in theirs else jnp.asarray(theirs[path], leaf.dtype) for path, leaf in ours],
     )
-    return state.replace(params=params, opt_state=tx.init(params))
+    return state.replace(params=params, opt_state=tx.init(params)), fresh
 
 
 def augment(key: jax.Array, xyz, features, cloud_index, cfg: AugmentConfig):
@@ -958,8 +972,10 @@ def train(cfg: TrainConfig, resume: bool = False, log=print, progress: bool = Tr
             "continue that run, or choose another --out"
         )
     if start == 0 and cfg.init is not None:  # a resumed run keeps its checkpoint (the bundle may be gone)
-        state = put_global(initial_parameters(state, tx, cfg), replicated)
-        log(f"parameters initialised from {cfg.init}")
+        state, fresh = initial_parameters(state, tx, cfg)
+        state = put_global(state, replicated)
+        kept = f"; {len(fresh)} it lacks start fresh: {', '.join(fresh)}" if fresh else ""
+        log(f"parameters initialised from {cfg.init}{kept}")
     if cfg.time_budget_s is None:  # the schedule ends at --steps (also when a resume raised it)
         state = state.replace(horizon=put_global(jnp.asarray(cfg.steps, jnp.int32), replicated))
 

@@ -387,7 +387,7 @@ def test_advance_moves_the_predicted_mask(random_prior):
     )
     logits = np.asarray(
         jax.jit(partial(prior.model.apply, method=MotionPrior.mask))(
-            {"params": prior.params}, s.features, jnp.asarray(point)[:, None]
+            {"params": prior.params}, s.features, jnp.asarray(point)[:, None], xyz
         )
     )[:, 0]
     want = ((logits > 0) & allowed) | (np.arange(N)[None] == point[:, None])

@@ -731,6 +731,55 @@ def test_split_mask_head_equals_the_unsplit_formula(params, inputs, encoded, pre
     np.testing.assert_allclose(np.asarray(prediction.mask_logits), expected, atol=1e-4)
 
 
+def test_relational_mask_head_against_numpy_and_its_zero_start_equals_the_split_head():
+    """The relational head's first layer is F W_a + b + F_p W_b + ((F Q) * (F_p K)) W_r + [d, |d|] W_g
+    (d = (x - p) / 0.3 m), checked in float64 numpy with W_r and W_g made non-zero; at its
+    initialisation (W_r = W_g = 0) it gives exactly the split head's logits from the same parameters,
+    so a relational run started from a split bundle (--init-partial) predicts what the bundle did."""
+    rng = np.random.default_rng(3)
+    b, k, n, d = 2, 3, 40, 16
+    features = jnp.asarray(rng.normal(size=(b, n, d)), jnp.float32)
+    xyz = jnp.asarray(rng.normal(size=(b, n, 3)) * 0.2 + [0.0, 0.0, 1.5], jnp.float32)
+    index = jnp.asarray(rng.integers(0, n, size=(b, k)), jnp.int32)
+    gather = jax.vmap(lambda x, i: x[i])
+    action, position = gather(features, index), gather(xyz, index)
+    relational = heads.MaskHead(hidden=(8, 8), relational=True)
+    split = heads.MaskHead(hidden=(8, 8))
+    params = relational.init(jax.random.PRNGKey(0), features, action, xyz, position)["params"]
+    split_params = {
+        key: v for key, v in params.items() if key in ("point_proj", "action_proj", "layers_0", "out")
+    }
+    assert set(split_params) == set(split.init(jax.random.PRNGKey(0), features, action)["params"])
+    np.testing.assert_array_equal(
+        np.asarray(relational.apply({"params": params}, features, action, xyz, position)),
+        np.asarray(split.apply({"params": split_params}, features, action)),
+    )
+    with pytest.raises(ValueError, match="needs the points"):
+        relational.apply({"params": params}, features, action)
+
+    params = dict(params)
+    for name in ("relation_proj", "geometry_proj"):
+        params[name] = {"kernel": jnp.asarray(rng.normal(size=params[name]["kernel"].shape), jnp.float32)}
+    w = jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64), params)
+    F, Fp = np.asarray(features, np.float64), np.asarray(action, np.float64)
+    offset = (np.asarray(xyz, np.float64)[:, None] - np.asarray(position, np.float64)[:, :, None]) / 0.3
+    geometry = np.concatenate([offset, np.linalg.norm(offset, axis=-1, keepdims=True)], axis=-1)
+    similarity = (F @ w["point_key"]["kernel"])[:, None] * (Fp @ w["action_key"]["kernel"])[:, :, None]
+    h = (
+        (F @ w["point_proj"]["kernel"] + w["point_proj"]["bias"])[:, None]
+        + (Fp @ w["action_proj"]["kernel"])[:, :, None]
+        + similarity @ w["relation_proj"]["kernel"]
+        + geometry @ w["geometry_proj"]["kernel"]
+    )  # (b, k, n, 8)
+    h = gelu_tanh(gelu_tanh(h) @ w["layers_0"]["kernel"] + w["layers_0"]["bias"])
+    expected = (h @ w["out"]["kernel"] + w["out"]["bias"])[..., 0]
+    got = np.asarray(relational.apply({"params": params}, features, action, xyz, position))
+    np.testing.assert_allclose(got, expected, rtol=1e-4, atol=1e-4)
+    assert not np.allclose(
+        got, np.asarray(split.apply({"params": split_params}, features, action)), atol=1e-3
+    )
+
+
 def test_motion_and_mask_run_on_any_number_of_actions(params, inputs, encoded, run_heads, prediction):
     """The AD loop scores many (p, u) per state with one F: K differs from training's, results agree."""
     index = jnp.tile(inputs.cloud_index, (1, 3))  # K = 12

@@ -431,7 +431,8 @@ def test_init_starts_from_a_bundle_with_a_fresh_optimiser_and_refuses_another_ne
     donor = training.init_state(model, tx, dataclasses.replace(tc, seed=2))
     bundle = model_checkpoint.export(donor.params, cfg, EngineConfig(), tmp_path / "bundle")
     fresh = training.init_state(model, tx, tc)
-    state = training.initial_parameters(fresh, tx, dataclasses.replace(tc, init=str(bundle)))
+    state, kept_fresh = training.initial_parameters(fresh, tx, dataclasses.replace(tc, init=str(bundle)))
+    assert kept_fresh == []
     leaves = jax.tree_util.tree_leaves
     assert any(
         not np.array_equal(a, b) for a, b in zip(leaves(fresh.params), leaves(donor.params), strict=True)
@@ -453,6 +454,35 @@ def test_init_starts_from_a_bundle_with_a_fresh_optimiser_and_refuses_another_ne
     other = model_checkpoint.export(wider, cfg, EngineConfig(), tmp_path / "other")
     with pytest.raises(training.TrainingError, match=r"--init .*other: parameter \['backbone'\]\['stem'\]"):
         training.initial_parameters(fresh, tx, dataclasses.replace(tc, init=str(other)))
+    with pytest.raises(training.TrainingError, match=r"--init .*other: parameter \['backbone'\]\['stem'\]"):
+        training.initial_parameters(fresh, tx, dataclasses.replace(tc, init=str(other), init_partial=True))
+
+    # A relational mask head from the split bundle: refused unless --init-partial, which starts exactly
+    # the parameters the bundle lacks fresh (W_r and W_g at zero: the split head's logits, test_model).
+    relational = dataclasses.replace(cfg, heads=dataclasses.replace(cfg.heads, mask="relational"))
+    grown = training.init_state(MotionPrior(relational), tx, dataclasses.replace(tc, model=relational))
+    run = dataclasses.replace(tc, model=relational, init=str(bundle))
+    with pytest.raises(
+        training.TrainingError, match=r"\['mask_head'\]\['action_key'\].*missing.*--init-partial"
+    ):
+        training.initial_parameters(grown, tx, run)
+    state, kept_fresh = training.initial_parameters(grown, tx, dataclasses.replace(run, init_partial=True))
+    new = {
+        f"['mask_head']['{m}']['kernel']"
+        for m in ("action_key", "geometry_proj", "point_key", "relation_proj")
+    }
+    assert set(kept_fresh) == new
+    flat = {jax.tree_util.keystr(p): x for p, x in jax.tree_util.tree_flatten_with_path(state.params)[0]}
+    theirs = {jax.tree_util.keystr(p): x for p, x in jax.tree_util.tree_flatten_with_path(donor.params)[0]}
+    assert set(flat) == set(theirs) | new
+    for name, x in theirs.items():
+        np.testing.assert_array_equal(np.asarray(flat[name]), np.asarray(x))
+    for name in ("geometry_proj", "relation_proj"):
+        assert not np.any(np.asarray(flat[f"['mask_head']['{name}']['kernel']"]))
+    # The other way round (the bundle has parameters the run lacks) is refused even with --init-partial.
+    back = model_checkpoint.export(state.params, relational, EngineConfig(), tmp_path / "relational")
+    with pytest.raises(training.TrainingError, match="has no place"):
+        training.initial_parameters(fresh, tx, dataclasses.replace(tc, init=str(back), init_partial=True))
 
 
 def test_motion_head_flag_and_a_joint_head_that_does_not_match_the_engine(tmp_path):

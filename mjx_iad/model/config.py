@@ -19,6 +19,7 @@ DTYPES = ("float32", "bfloat16")
 ATTENTION_IMPLEMENTATIONS = (None, "xla", "cudnn")
 GRADIENT_KINDS = ("gather", "scatter")
 MOTION_HEADS = ("direct", "joint", "projected")
+MASK_HEADS = ("split", "relational")
 MAX_SERIALIZATION_DEPTH = 10  # 3 x 10 bits: codes and cell keys fit 30 bits (uint32 / int32)
 
 
@@ -165,6 +166,9 @@ class HeadConfig:
     # "projected": the direct head's outputs built on directions predicted at p, read against u
     # (heads.ProjectedMotionHead).
     motion: str = "direct"
+    # "split": concat(F_i, F_p) -> MLP (the first layer split per state / per action); "relational":
+    # the same plus a learned similarity of F_i and F_p and the offset x_i - p (heads.MaskHead)
+    mask: str = "split"
     action_distance: float = (
         0.18  # metres: the action's length d the joint head moves p by (SuctionConfig.distance)
     )
@@ -174,6 +178,8 @@ class HeadConfig:
             _fail(
                 "HeadConfig.motion", f"unknown head {self.motion!r}", "use one of " + ", ".join(MOTION_HEADS)
             )
+        if self.mask not in MASK_HEADS:
+            _fail("HeadConfig.mask", f"unknown head {self.mask!r}", "use one of " + ", ".join(MASK_HEADS))
         if not self.action_distance > 0:
             _fail(
                 "HeadConfig.action_distance",

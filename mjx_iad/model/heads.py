@@ -24,6 +24,12 @@
 - Segmentation head: ``concat(F_i, F_p) -> MLP -> logit_i``: the points moving with p. Its first Dense
   layer is split, ``concat(F_i, F_p) W = F_i W_a + F_p W_b``, so ``F W_a`` runs once per state and
   ``F_p W_b`` once per action; only the layers after the first run per (action, point).
+  ``HeadConfig.mask = "relational"`` adds two terms to that first layer, both per (action, point):
+  ``((F_i Q) * (F_p K)) W_r``, a learned similarity of the two features (a sum followed by GELU can
+  only approximate one), and ``[x_i - p, |x_i - p|] / 0.3 m W_g``, where the point lies from p. A
+  part is the set of points that look alike and hang together around p; the split head sees
+  neither the likeness nor the offset directly. ``W_r`` and ``W_g`` start at zero, so a relational
+  head initialised from a split one's parameters (``train.py --init-partial``) predicts what it did.
 
 Camera frame (OpenCV: x right, y down, z forward), metres.
 """
@@ -217,18 +223,31 @@ def _any_perpendicular(a: jax.Array, xp) -> jax.Array:
     return v / xp.sqrt(xp.sum(v * v, axis=-1, keepdims=True) + 1e-12)
 
 
+GEOMETRY_SCALE = 0.3  # metres: the relational mask head reads offsets from p in units of a large part
+
+
 class MaskHead(nn.Module):
-    """Split segmentation head: ``point_half(F)`` once per state, ``action_half(F_p)`` once per action."""
+    """Split segmentation head: ``point_half(F)`` once per state, ``action_half(F_p)`` once per action;
+    with ``relational`` the per-(action, point) terms of the module docstring are added to the first
+    layer (:meth:`relation`)."""
 
     hidden: tuple[int, ...] = (64, 64)
     dtype: str = "float32"
+    relational: bool = False
 
     def setup(self):
         dtype = compute_dtype(self.dtype)
-        self.point_proj = nn.Dense(self.hidden[0], dtype=dtype)  # W_a and the layer's bias
-        self.action_proj = nn.Dense(self.hidden[0], use_bias=False, dtype=dtype)  # W_b
-        self.layers = [nn.Dense(width, dtype=dtype) for width in self.hidden[1:]]
+        width = self.hidden[0]
+        self.point_proj = nn.Dense(width, dtype=dtype)  # W_a and the layer's bias
+        self.action_proj = nn.Dense(width, use_bias=False, dtype=dtype)  # W_b
+        self.layers = [nn.Dense(w, dtype=dtype) for w in self.hidden[1:]]
         self.out = nn.Dense(1, dtype=dtype)
+        if self.relational:
+            self.point_key = nn.Dense(width, use_bias=False, dtype=dtype)  # Q
+            self.action_key = nn.Dense(width, use_bias=False, dtype=dtype)  # K
+            zeros = nn.initializers.zeros
+            self.relation_proj = nn.Dense(width, use_bias=False, kernel_init=zeros, dtype=dtype)  # W_r
+            self.geometry_proj = nn.Dense(width, use_bias=False, kernel_init=zeros, dtype=dtype)  # W_g
 
     def point_half(self, features: jax.Array) -> jax.Array:
         """(B, N, d) F -> (B, N, h) F W_a + b."""
@@ -238,12 +257,42 @@ class MaskHead(nn.Module):
         """(B, K, d) F_p -> (B, K, h) F_p W_b."""
         return self.action_proj(action_features)
 
-    def combine(self, point_half: jax.Array, action_half: jax.Array) -> jax.Array:
-        """(B, N, h) and (B, K, h) -> (B, K, N) float32 logits."""
-        h = nn.gelu(point_half[:, None, :, :] + action_half[:, :, None, :])  # (B, K, N, h)
+    def relation(
+        self, features: jax.Array, action_features: jax.Array, xyz: jax.Array, position: jax.Array
+    ) -> jax.Array:
+        """(B, N, d) F, (B, K, d) F_p, (B, N, 3) points and (B, K, 3) p (one frame, metres) -> (B, K, N, h)
+        the relational head's similarity and offset terms of the first layer."""
+        dtype = compute_dtype(self.dtype)
+        similarity = self.point_key(features)[:, None, :, :] * self.action_key(action_features)[:, :, None, :]
+        offset = (xyz[:, None, :, :] - position[:, :, None, :]) / GEOMETRY_SCALE  # (B, K, N, 3)
+        distance = jnp.sqrt(jnp.sum(offset * offset, axis=-1, keepdims=True) + 1e-12)
+        geometry = jnp.concatenate([offset, distance], axis=-1).astype(dtype)  # (B, K, N, 4)
+        return self.relation_proj(similarity) + self.geometry_proj(geometry)
+
+    def combine(
+        self, point_half: jax.Array, action_half: jax.Array, relation: jax.Array | None = None
+    ) -> jax.Array:
+        """(B, N, h) and (B, K, h) [and (B, K, N, h)] -> (B, K, N) float32 logits."""
+        h = point_half[:, None, :, :] + action_half[:, :, None, :]  # (B, K, N, h)
+        if relation is not None:
+            h = h + relation
+        h = nn.gelu(h)
         for layer in self.layers:
             h = nn.gelu(layer(h))
         return self.out(h)[..., 0].astype(jnp.float32)
 
-    def __call__(self, features: jax.Array, action_features: jax.Array) -> jax.Array:
-        return self.combine(self.point_half(features), self.action_half(action_features))
+    def __call__(
+        self,
+        features: jax.Array,
+        action_features: jax.Array,
+        xyz: jax.Array | None = None,
+        position: jax.Array | None = None,
+    ) -> jax.Array:
+        """(B, N, d) F and (B, K, d) F_p [and, for the relational head, (B, N, 3) points and (B, K, 3) p]
+        -> (B, K, N) logits."""
+        relation = None
+        if self.relational:
+            if xyz is None or position is None:
+                raise ValueError("the relational mask head needs the points and p (MotionPrior.mask's xyz)")
+            relation = self.relation(features, action_features, xyz, position)
+        return self.combine(self.point_half(features), self.action_half(action_features), relation)

@@ -8,7 +8,7 @@ One backbone pass per state gives F (B, N, d); the K actions on a state read F a
     prediction = model.apply(params, xyz, features, cloud_index, position, direction)      # training
     F = model.apply(params, xyz, features, method=MotionPrior.encode)                       # once per state
     motion = model.apply(params, F, cloud_index, position, direction, method=MotionPrior.motion)
-    logits = model.apply(params, F, cloud_index, method=MotionPrior.mask)                   # per point p
+    logits = model.apply(params, F, cloud_index, xyz, method=MotionPrior.mask)              # per point p
 
 With ``train=True`` and ``shuffle_orders`` the serialization orders are shuffled: pass
 ``rngs={"shuffle": key}``. Camera frame (OpenCV), metres; ``position`` is p, ``direction`` the unit u.
@@ -69,7 +69,9 @@ class MotionPrior(nn.Module):
                 cfg.backbone.dtype,
                 cfg.heads.motion == "joint",
             )
-        self.mask_head = heads.MaskHead(cfg.heads.mask_hidden, cfg.backbone.dtype)
+        self.mask_head = heads.MaskHead(
+            cfg.heads.mask_hidden, cfg.backbone.dtype, cfg.heads.mask == "relational"
+        )
 
     def encode(self, xyz: jax.Array, features: jax.Array, train: bool = False) -> jax.Array:
         """(B, N, 3) camera-frame points, (B, N, 6) RGB + normal -> F (B, N, d) float32."""
@@ -116,9 +118,14 @@ class MotionPrior(nn.Module):
             hypothesis_logit=hypothesis_logit,
         )
 
-    def mask(self, features: jax.Array, cloud_index: jax.Array) -> jax.Array:
-        """F (B, N, d), cloud_index (B, K) -> (B, K, N) logits of the points moving with p (not u-dependent)."""
-        return self.mask_head(features, gather_points(features, cloud_index))
+    def mask(self, features: jax.Array, cloud_index: jax.Array, xyz: jax.Array | None = None) -> jax.Array:
+        """F (B, N, d), cloud_index (B, K) -> (B, K, N) logits of the points moving with p (not u-dependent).
+
+        ``xyz`` (B, N, 3), the state's camera-frame points (metres): the relational head reads them
+        (``HeadConfig.mask``), the split head ignores them.
+        """
+        position = None if xyz is None else gather_points(xyz, cloud_index)
+        return self.mask_head(features, gather_points(features, cloud_index), xyz, position)
 
     def __call__(
         self,
@@ -134,7 +141,7 @@ class MotionPrior(nn.Module):
         motion = self.motion(features_, cloud_index, position, direction)
         return Prediction(
             **{k: getattr(motion, k) for k in Motion.__dataclass_fields__},
-            mask_logits=self.mask(features_, cloud_index),
+            mask_logits=self.mask(features_, cloud_index, xyz),
         )
 
 
