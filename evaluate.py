@@ -189,6 +189,16 @@ def _parser() -> argparse.ArgumentParser:
         "least half of its step masks (default AnticipationConfig.part_memory)",
     )
     ap.add_argument(
+        "--mask-rule",
+        # anticipation.MASK_RULES, written out so that --help does not import JAX
+        choices=("forward", "mutual"),
+        default=None,
+        help="the predicted mask of each planned action (the part the anticipated state moves and B "
+        "records): forward = the prior's points moving with p (the paper); mutual = those whose own "
+        "predicted mask, with the cup at them, also holds p, so a mask spilling from a static point "
+        "onto a part beside it does not hide that part (default AnticipationConfig.mask_rule)",
+    )
+    ap.add_argument(
         "--probe-radius",
         type=float,
         default=None,
@@ -363,6 +373,7 @@ def main(argv: list[str] | None = None) -> int:
             "min_movability",
             "end_state_rule",
             "part_memory",
+            "mask_rule",
             "probe_radius",
             "max_probes",
         )

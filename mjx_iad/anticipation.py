@@ -66,6 +66,7 @@ PHASES = ("forward", "overshoot", "reverse")
 
 
 PART_MEMORY_RULES = ("union", "first", "consensus")  # AnticipationConfig.part_memory
+MASK_RULES = ("forward", "mutual")  # AnticipationConfig.mask_rule
 
 
 @dataclass(frozen=True)
@@ -106,6 +107,12 @@ class AnticipationConfig:
     # no point is). A step mask predicted on a moved state spills onto the static points the moved part
     # now overlaps; the union keeps every spill, and the cloud is used up within ~3 parts.
     part_memory: str = "union"
+    # The predicted mask m_p of an action: "forward", the prior's points moving with p (the paper);
+    # "mutual", those of them whose own mask, with the cup at the point, also holds p. A mask that
+    # spills from a static point onto a door beside it loses the door's points, because the door's
+    # mask does not hold the static point: the spill otherwise joins B and hides the door (it is
+    # "swallowed", bench/loop_report.py), and moves in the anticipated state although it does not.
+    mask_rule: str = "forward"
     # Probes (only with evaluation's state_update="observed"; 0 = off, the paper's loop): a part whose
     # FIRST executed action left its point still (observed motion of p < ``still_distance``) ends after
     # that action. It is scored and mapped like any part (a jammed part is flagged by its one step),
@@ -123,6 +130,7 @@ class AnticipationConfig:
             self.end_state_rule, ("token", "hazard", "observed"), "AnticipationConfig.end_state_rule", "rule"
         )
         require_choice(self.part_memory, PART_MEMORY_RULES, "AnticipationConfig.part_memory", "memory")
+        require_choice(self.mask_rule, MASK_RULES, "AnticipationConfig.mask_rule", "rule")
         require_choice(
             self.movability_frame, ("local", "camera"), "AnticipationConfig.movability_frame", "frame"
         )
@@ -448,7 +456,9 @@ class Prior:
         self.model, self.params, self.num_points, self.cfg = model, params, num_points, cfg
         self.engine_config, self.path = engine_config, path
         self.score = jax.jit(self._score, static_argnums=(5,))
-        self.advance = jax.jit(self._advance)
+        # the mask rule is a static argument read from cfg at each call, so a copy with another cfg
+        # shares the compiled calls and still uses its own rule
+        self._advance_jit = jax.jit(self._advance, static_argnames=("mask_rule",))
         self._masks = jax.jit(self._mask_logits)
 
     @classmethod
@@ -514,21 +524,32 @@ class Prior:
         (``bench/first_step.py``)."""
         return np.asarray(self._masks(self.params, jnp.asarray(features), jnp.asarray(xyz, jnp.float32)))[0]
 
-    def _advance(self, params, features, xyz, normal, point, transform, allowed):
-        """Predicted mask of the chosen action and the next state S_{t+1}.
+    def advance(self, params, features, xyz, normal, point, transform, allowed):
+        """Predicted mask of the chosen action and the next state S_{t+1}, by ``cfg.mask_rule`` (jitted).
 
         features (B, N, d) F of S_t; xyz, normal (B, N, 3); point (B,) int32 the action point; transform
         (B, 4, 4) its predicted motion (camera frame); allowed (B, N) bool the points that may move
         (not yet examined). Returns mask (B, N) bool (always holding the point), xyz', normal'.
         """
+        return self._advance_jit(
+            params, features, xyz, normal, point, transform, allowed, mask_rule=self.cfg.mask_rule
+        )
+
+    def _advance(self, params, features, xyz, normal, point, transform, allowed, mask_rule="forward"):
         from mjx_iad.model.motion_prior import MotionPrior
 
         logits = self.model.apply({"params": params}, features, point[:, None], xyz, method=MotionPrior.mask)[
             :, 0
-        ]
+        ]  # (B, N)
+        member = logits > 0
+        if mask_rule == "mutual":  # i joins p's part only if p also joins i's
+            reverse = self.model.apply(
+                {"params": params}, features, point[:, None], xyz, method=MotionPrior.reverse_mask
+            )[:, 0]  # (B, N)
+            member = member & (reverse > 0)
         n = xyz.shape[1]
         is_point = jnp.arange(n)[None, :] == point[:, None]
-        mask = ((logits > 0) & allowed) | is_point  # (B, N)
+        mask = (member & allowed) | is_point  # (B, N)
         new_xyz, new_normal = jax.vmap(move_part)(transform, xyz, normal, mask)
         return mask, new_xyz, new_normal
 

@@ -261,6 +261,10 @@ def test_part_memory_rule_is_validated():
         anticipation.PartMemory(4, "intersection")
     (flag,) = [a for a in evaluate._parser()._actions if "--part-memory" in a.option_strings]
     assert tuple(flag.choices) == anticipation.PART_MEMORY_RULES
+    with pytest.raises(InputError, match="mask_rule"):
+        AnticipationConfig(mask_rule="reverse")
+    (flag,) = [a for a in evaluate._parser()._actions if "--mask-rule" in a.option_strings]
+    assert tuple(flag.choices) == anticipation.MASK_RULES
 
 
 # ---------------------------------------------------------------------------------------------
@@ -399,6 +403,35 @@ def test_advance_moves_the_predicted_mask(random_prior):
         turned = c["normal"] @ rot.T
         turned *= np.where(np.sum(turned * moved, 1) > 0, -1.0, 1.0)[:, None]  # facing the camera
         np.testing.assert_allclose(new_n[b][mask[b]], turned[mask[b]], atol=1e-5)
+
+
+def test_mutual_mask_keeps_the_points_whose_own_mask_holds_p(random_prior):
+    """reverse_mask[k, i] is mask(i)[p_k] (the N x N masks of every point, transposed), and the mutual
+    rule's step mask is the forward mask where the reverse one agrees (a copy of the prior with the
+    other rule shares its compiled calls)."""
+    from mjx_iad.model.motion_prior import MotionPrior
+
+    prior = random_prior
+    c = _cloud(5)
+    s, xyz, feats, _ = _score(prior, [c], np.ones((1, N)), [-1], SMALL.later_points, [0])
+    every = prior.masks(s.features, xyz)  # (N as p, N)
+    point = np.array([7], np.int32)
+    reverse = np.asarray(
+        jax.jit(partial(prior.model.apply, method=MotionPrior.reverse_mask))(
+            {"params": prior.params}, s.features, jnp.asarray(point)[:, None], xyz
+        )
+    )[0, 0]
+    np.testing.assert_allclose(reverse, every[:, point[0]], rtol=1e-5, atol=1e-5)
+    allowed = np.ones((1, N), bool)
+    args = (prior.params, s.features, xyz, feats[..., 3:], jnp.asarray(point), jnp.eye(4)[None], allowed)
+    forward = np.asarray(prior.advance(*args)[0])[0]
+    mutual_prior = copy.copy(prior)
+    mutual_prior.cfg = dataclasses.replace(SMALL, mask_rule="mutual")
+    mutual = np.asarray(mutual_prior.advance(*args)[0])[0]
+    want = ((every[point[0]] > 0) & (every[:, point[0]] > 0)) | (np.arange(N) == point[0])
+    np.testing.assert_array_equal(mutual, want)
+    np.testing.assert_array_equal(forward, (every[point[0]] > 0) | (np.arange(N) == point[0]))
+    assert mutual.sum() < forward.sum()  # a random network's masks are far from symmetric
 
 
 def test_planner_invariants(random_prior):

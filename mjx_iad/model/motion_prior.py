@@ -127,6 +127,15 @@ class MotionPrior(nn.Module):
         position = None if xyz is None else gather_points(xyz, cloud_index)
         return self.mask_head(features, gather_points(features, cloud_index), xyz, position)
 
+    def reverse_mask(
+        self, features: jax.Array, cloud_index: jax.Array, xyz: jax.Array | None = None
+    ) -> jax.Array:
+        """F (B, N, d), cloud_index (B, K) -> (B, K, N) logits that p moves with point i when the cup
+        holds i: entry [k, i] is ``mask(features, i)[p_k]``, computed for every i at once. Where the
+        two agree, i and p lie on one rigid part as seen from both (``AnticipationConfig.mask_rule``)."""
+        position = None if xyz is None else gather_points(xyz, cloud_index)
+        return self.mask_head.transposed(features, gather_points(features, cloud_index), xyz, position)
+
     def __call__(
         self,
         xyz: jax.Array,
