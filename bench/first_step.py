@@ -24,7 +24,10 @@ u) and reports, per object:
   static points (small masks for movable points: a static action's label is the whole static body,
   a part's only the part, so a prior that learned that would rank them apart; 50 = no separation);
 - ``mask purity`` / ``coverage`` of movable points: the share of p's predicted mask on p's own part,
-  and the share of p's part its mask holds (what the part memory marks examined with it).
+  and the share of p's part its mask holds (what the part memory marks examined with it);
+- ``static spill``: for static p, the share of the cloud's movable points in p's mask (what a static
+  action hides from the later parts);
+- the same for the mutual rule (``AnticipationConfig.mask_rule``: the masks and their transpose).
 
 Means are over objects. Unlike ``bench/movability.py`` (engine clouds of fresh procedural objects),
 this is the benchmark's objects as the loop sees them.
@@ -79,14 +82,24 @@ def first_step(prior, prep, directions: np.ndarray, seed: int) -> dict:
     points = point_shares(static[scores["cloud_index"]], scores["confidence"], scores["movability"], cfg)
     logits = prior.masks(scores["_features"][None], cloud.xyz[None])  # (N as p, N)
     part = prep.scene.part_of_body[np.asarray(cloud.body) + 1]  # (N,) movable part body, <= 0 static
-    return {"static_points": float(static.mean()), **shares, **points, **mask_measures(logits > 0, part)}
+    forward = logits > 0
+    mutual = forward & forward.T  # AnticipationConfig.mask_rule = "mutual"
+    return {
+        "static_points": float(static.mean()),
+        **shares,
+        **points,
+        **mask_measures(forward, part),
+        **{f"mutual_{k}": v for k, v in mask_measures(mutual, part).items()},
+    }
 
 
 def mask_measures(mask: np.ndarray, part: np.ndarray) -> dict:
     """Masks predicted with every point as p: mask (N, N) bool (row p), part (N,) each point's movable
     part (<= 0: static). The AUROC of the mask's share of the cloud separating movable from static p
     (smaller for movable), and over movable p the mean purity (share of the mask on p's part) and
-    coverage (share of p's part in the mask). NaN where a class is missing."""
+    coverage (share of p's part in the mask), and over static p the spill: the share of the cloud's
+    movable points its mask holds (what the part memory hides with a static action). NaN where a
+    class is missing."""
     from sklearn.metrics import roc_auc_score
 
     static = part <= 0
@@ -103,6 +116,7 @@ def mask_measures(mask: np.ndarray, part: np.ndarray) -> dict:
         "mask_coverage": float(np.mean(inside[movable] / np.maximum(same[movable].sum(1), 1)))
         if movable.any()
         else nan,
+        "mask_spill": float(np.mean(mask[static][:, movable].sum(1) / movable.sum())) if both else nan,
     }
 
 
@@ -210,13 +224,15 @@ def main(argv: list[str] | None = None) -> int:
     print(
         "Masks with every point as p (mask fraction AUROC movable vs static; purity / coverage of movable p):"
     )
-    print("| bundle | mask fraction AUROC | mask purity | mask coverage |")
-    print("|---|---|---|---|")
+    print("| bundle | mask rule | mask fraction AUROC | mask purity | mask coverage | static spill |")
+    print("|---|---|---|---|---|---|")
     for path, r in results.items():
         m = r["mean"]
-        print(
-            f"| {path} | {m['mask_fraction_auroc']:.1f} | {m['mask_purity']:.2f} | {m['mask_coverage']:.2f} |"
-        )
+        for rule, pre in (("forward", ""), ("mutual", "mutual_")):
+            print(
+                f"| {path} | {rule} | {m[pre + 'mask_fraction_auroc']:.1f} | {m[pre + 'mask_purity']:.2f} "
+                f"| {m[pre + 'mask_coverage']:.2f} | {m[pre + 'mask_spill']:.3f} |"
+            )
     print()
     print("Per point, over its directions (AUROC movable vs static points; static share of the top 5%):")
     print(

@@ -1121,6 +1121,7 @@ def test_observed_mask_update_needs_the_observed_state_update():
 
 def test_first_step_mask_measures_by_hand():
     """bench/first_step.py's mask measures on 4 points (2 static, 2 on part 5) worked out by hand."""
+    sys.path.insert(0, str(ROOT / "bench"))
     import first_step
 
     part = np.array([0, 0, 5, 5])
@@ -1138,7 +1139,12 @@ def test_first_step_mask_measures_by_hand():
     assert m["mask_fraction_auroc"] == pytest.approx(75.0)
     assert m["mask_purity"] == pytest.approx((1 + 2 / 3) / 2)
     assert m["mask_coverage"] == pytest.approx(0.75)
+    # static p spill onto the part: row 0 holds both movable points, row 1 none
+    assert m["mask_spill"] == pytest.approx((1.0 + 0.0) / 2)
     assert np.isnan(first_step.mask_measures(mask, np.zeros(4, int))["mask_purity"])
+    # The mutual rule keeps (p, q) where q's row holds p too: row 0 loses point 2 (row 2 lacks 0).
+    mutual = first_step.mask_measures(mask & mask.T, part)
+    assert mutual["mask_spill"] == pytest.approx((0.5 + 0.0) / 2)
 
 
 def test_first_step_names_a_missing_benchmark(tmp_path, capsys):
