@@ -193,8 +193,8 @@ def _parser() -> argparse.ArgumentParser:
         # anticipation.MASK_RULES, written out so that --help does not import JAX
         choices=("forward", "mutual"),
         default=None,
-        help="the predicted mask of each planned action (the part the anticipated state moves and B "
-        "records): forward = the prior's points moving with p (the paper); mutual = those whose own "
+        help="--method ours: the predicted mask of each planned action (the part the anticipated state "
+        "moves and B records): forward = the prior's points moving with p (the paper); mutual = those whose own "
         "predicted mask, with the cup at them, also holds p, so a mask spilling from a static point "
         "onto a part beside it does not hide that part (default AnticipationConfig.mask_rule)",
     )

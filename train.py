@@ -178,9 +178,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument(
         "--init-partial",
         action="store_true",
-        help="with --init: parameters of this run's network that the bundle lacks (e.g. those "
-        "--mask-head relational adds to a split bundle) start fresh instead of failing; differing "
-        "shapes are still refused",
+        help="with --init: every parameter of this run's network that the bundle lacks (e.g. those "
+        "--mask-head relational adds to a split bundle; any other missing one too) starts fresh "
+        "instead of failing, and the log names them; differing shapes and bundle parameters the "
+        "network has no place for are still refused",
     )
     ap.add_argument(
         "--init",
@@ -243,6 +244,12 @@ def main(argv: list[str] | None = None) -> int:
     from converters.errors import InputError
     from mjx_iad import training
 
+    if args.init_partial and (args.resume or not args.init):
+        print("train: error: --init-partial goes with --init, on a new run", file=sys.stderr)
+        return 2
+    if args.mask_head is not None and (args.resume or args.model != "motion_prior"):
+        print("train: error: --mask-head is for new motion_prior runs", file=sys.stderr)
+        return 2
     name = args.preset or ("gpu" if jax.default_backend() == "gpu" else "cpu")
     out = args.out or (f"runs/train-{name}" if args.model == "motion_prior" else f"runs/{args.model}-{name}")
     if args.resume:
@@ -311,16 +318,28 @@ def main(argv: list[str] | None = None) -> int:
         )
 
     if args.mask_head is not None:
-        if args.resume or args.model != "motion_prior":
-            print("train: error: --mask-head is for new motion_prior runs", file=sys.stderr)
-            return 2
         model_cfg = overrides.get("model") or cfg.model
+        if args.init and not args.size and model_cfg.heads.mask != args.mask_head:
+            # the bundle's own network with another mask head: say now what initial_parameters would
+            # refuse after the objects are built
+            if model_cfg.heads.mask == "relational":
+                print(
+                    f"train: error: --init {args.init} has a relational mask head, whose parameters a "
+                    f"--mask-head {args.mask_head} network has no place for; drop --mask-head",
+                    file=sys.stderr,
+                )
+                return 2
+            if not args.init_partial:
+                print(
+                    f"train: error: --init {args.init} has a {model_cfg.heads.mask} mask head and lacks "
+                    f"the parameters --mask-head {args.mask_head} adds; pass --init-partial to start "
+                    "them fresh",
+                    file=sys.stderr,
+                )
+                return 2
         overrides["model"] = dataclasses.replace(
             model_cfg, heads=dataclasses.replace(model_cfg.heads, mask=args.mask_head)
         )
-    if args.init_partial and (args.resume or not args.init):
-        print("train: error: --init-partial goes with --init, on a new run", file=sys.stderr)
-        return 2
 
     if args.grid_size is not None:
         if args.resume or args.model != "motion_prior":

@@ -25,9 +25,9 @@ actions per part and anticipate the normal motion of each, without touching the 
   of the paper's Eq. 3, ``movability_frame="local"``: the camera-frame T adds (I - R) p with |p| about
   5 m, which makes any rotation look like a large motion); the action is sampled from
   softmax(Omega / ``temperature``) over the kept candidates.
-- **State update** (:meth:`Prior.advance`, jitted): the chosen motion moves the predicted mask's
-  points and rotates their normals (flipped to face the camera, as in the training clouds):
-  S_{t+1}. Rendering effects (occlusion, newly visible surfaces) are not predicted.
+- **State update** (:meth:`Prior.advance`, one jitted call): the chosen motion moves the predicted
+  mask's points (``mask_rule``: the prior's m_p, or its mutual part) and rotates their normals
+  (flipped to face the camera, as in the training clouds): S_{t+1}. Rendering effects (occlusion, newly visible surfaces) are not predicted.
 - **Phases per part** (issue 10: drive each part to its end states): ``forward`` until the chosen
   action's end-state probability e > ``end_state_threshold`` (``end_state_rule="token"``; with
   ``"hazard"``: until 1 - prod(1 - e) over the phase's actions does) or no consistent moving candidate
@@ -525,7 +525,8 @@ class Prior:
         return np.asarray(self._masks(self.params, jnp.asarray(features), jnp.asarray(xyz, jnp.float32)))[0]
 
     def advance(self, params, features, xyz, normal, point, transform, allowed):
-        """Predicted mask of the chosen action and the next state S_{t+1}, by ``cfg.mask_rule`` (jitted).
+        """Predicted mask of the chosen action and the next state S_{t+1}, by ``cfg.mask_rule`` (one call
+        of the jitted ``_advance``, the rule its static argument).
 
         features (B, N, d) F of S_t; xyz, normal (B, N, 3); point (B,) int32 the action point; transform
         (B, 4, 4) its predicted motion (camera frame); allowed (B, N) bool the points that may move

@@ -114,8 +114,9 @@ class TrainConfig:
     # paper's u uniform on the sphere).
     joint_fraction: float = 0.0
     init: str | None = None  # a motion-prior bundle whose parameters start the run (fine-tuning)
-    # with init: parameters of this run's network that the bundle lacks (a head option it did not
-    # have, e.g. HeadConfig.mask = "relational") keep their fresh initialisation instead of failing
+    # with init: any parameter of this run's network that the bundle lacks (a head option it did not
+    # have, e.g. HeadConfig.mask = "relational", or extra blocks) keeps its fresh initialisation
+    # instead of failing; the run's log names them
     init_partial: bool = False
     online_after: int = 100  # steps of uniform actions before online sampling starts
     online_fraction: float = 0.3  # share of each state's actions chosen by the model's movability

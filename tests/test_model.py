@@ -779,6 +779,17 @@ def test_relational_mask_head_against_numpy_and_its_zero_start_equals_the_split_
         got, np.asarray(split.apply({"params": split_params}, features, action)), atol=1e-3
     )
 
+    # transposed[k, i] = the logit at p_k with the cup at point i (every point as p, then read at p_k),
+    # with the similarity and offset terms live: the roles of points and actions swapped exactly.
+    every = np.asarray(relational.apply({"params": params}, features, features, xyz, xyz))  # (b, N as p, N)
+    reverse = np.asarray(
+        relational.apply(
+            {"params": params}, features, action, xyz, position, method=heads.MaskHead.transposed
+        )
+    )  # (b, k, n)
+    want = np.stack([every[j][:, np.asarray(index)[j]].T for j in range(b)])
+    np.testing.assert_allclose(reverse, want, rtol=1e-4, atol=1e-4)
+
 
 def test_motion_and_mask_run_on_any_number_of_actions(params, inputs, encoded, run_heads, prediction):
     """The AD loop scores many (p, u) per state with one F: K differs from training's, results agree."""

@@ -504,6 +504,61 @@ def test_motion_head_flag_and_a_joint_head_that_does_not_match_the_engine(tmp_pa
     assert not (tmp_path / "run" / "checkpoints").exists()
 
 
+def test_mask_head_and_init_partial_flags_reach_the_config_and_bad_uses_are_refused(
+    tmp_path, monkeypatch, capsys
+):
+    """--mask-head reaches the network config and --init-partial the TrainConfig; refused up front: either
+    flag on --resume, --mask-head with another --model, --init-partial without --init, a bundle whose
+    mask head differs without --init-partial, and a relational bundle into a split network."""
+    import train as train_cli
+
+    seen = {}
+
+    def fake_train(cfg, resume=False, progress=True):  # stands in for the run: only the config matters
+        seen["cfg"] = cfg
+        raise training.TrainingError("stopped by the test")
+
+    monkeypatch.setattr(training, "train", fake_train)
+    cfg = MotionPriorConfig.tiny()
+    split = model_checkpoint.export(
+        training.init_state(
+            MotionPrior(cfg), optax.sgd(0.1), training.TrainConfig(model=cfg, points=128)
+        ).params,
+        cfg,
+        EngineConfig(),
+        tmp_path / "split",
+    )
+    relational_cfg = dataclasses.replace(cfg, heads=dataclasses.replace(cfg.heads, mask="relational"))
+    relational = model_checkpoint.export(
+        training.init_state(
+            MotionPrior(relational_cfg),
+            optax.sgd(0.1),
+            training.TrainConfig(model=relational_cfg, points=128),
+        ).params,
+        relational_cfg,
+        EngineConfig(),
+        tmp_path / "relational",
+    )
+    out = str(tmp_path / "run")
+    assert train_cli.main(["--mask-head", "relational", "--preset", "cpu", "--out", out]) == 1
+    assert seen["cfg"].model.heads.mask == "relational" and not seen["cfg"].init_partial
+    grown = ["--init", str(split), "--mask-head", "relational", "--preset", "cpu", "--out", out]
+    assert train_cli.main(grown + ["--init-partial"]) == 1
+    assert seen["cfg"].model.heads.mask == "relational" and seen["cfg"].init_partial
+    assert seen["cfg"].model.backbone == cfg.backbone  # the bundle's own network otherwise
+    capsys.readouterr()
+    assert train_cli.main(grown) == 2
+    assert "--init-partial" in capsys.readouterr().err
+    assert train_cli.main(["--init", str(relational), "--mask-head", "split", "--out", out]) == 2
+    assert "no place for" in capsys.readouterr().err
+    for argv in (["--resume"], ["--model", "where2act"]):
+        assert train_cli.main(["--mask-head", "relational", *argv, "--out", out]) == 2
+        assert "--mask-head is for new motion_prior runs" in capsys.readouterr().err
+    for argv in ([], ["--init", str(split), "--resume"]):
+        assert train_cli.main(["--init-partial", *argv, "--out", out]) == 2
+        assert "--init-partial goes with --init" in capsys.readouterr().err
+
+
 def test_moving_weight_flag_reaches_the_loss_and_bad_uses_are_refused(tmp_path, monkeypatch):
     import train as train_cli
 
