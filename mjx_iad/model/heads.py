@@ -282,21 +282,12 @@ class MaskHead(nn.Module):
         return self.out(h)[..., 0].astype(jnp.float32)
 
     def transposed(
-        self,
-        features: jax.Array,
-        action_features: jax.Array,
-        xyz: jax.Array | None = None,
-        position: jax.Array | None = None,
+        self, features: jax.Array, action_features: jax.Array, xyz=None, position=None
     ) -> jax.Array:
         """The same arguments as ``__call__`` -> (B, K, N) logits that p_k moves with point i when i is
         the action point: the head's output with the roles of the points and the actions swapped."""
-        relation = None
-        if self.relational:
-            if xyz is None or position is None:
-                raise ValueError("the relational mask head needs the points and p (MotionPrior.mask's xyz)")
-            relation = self.relation(action_features, features, position, xyz)  # (B, N, K, h)
-        logits = self.combine(self.point_half(action_features), self.action_half(features), relation)
-        return jnp.swapaxes(logits, -1, -2)  # (B, N, K) -> (B, K, N)
+        logits = self(action_features, features, position, xyz)  # (B, N as actions, K as points)
+        return jnp.swapaxes(logits, -1, -2)
 
     def __call__(
         self,
