@@ -124,8 +124,8 @@ class MotionPrior(nn.Module):
         ``xyz`` (B, N, 3), the state's camera-frame points (metres): the relational head reads them
         (``HeadConfig.mask``), the split head ignores them.
         """
-        position = None if xyz is None else gather_points(xyz, cloud_index)
-        return self.mask_head(features, gather_points(features, cloud_index), xyz, position)
+        held, position = self._held(features, cloud_index, xyz)
+        return self.mask_head(features, held, xyz, position)
 
     def reverse_mask(
         self, features: jax.Array, cloud_index: jax.Array, xyz: jax.Array | None = None
@@ -133,8 +133,13 @@ class MotionPrior(nn.Module):
         """F (B, N, d), cloud_index (B, K) -> (B, K, N) logits that p moves with point i when the cup
         holds i: entry [k, i] is ``mask(features, i)[p_k]``, computed for every i at once. Where the
         two agree, i and p lie on one rigid part as seen from both (``AnticipationConfig.mask_rule``)."""
-        position = None if xyz is None else gather_points(xyz, cloud_index)
-        return self.mask_head.transposed(features, gather_points(features, cloud_index), xyz, position)
+        held, position = self._held(features, cloud_index, xyz)
+        return self.mask_head.transposed(features, held, xyz, position)
+
+    @staticmethod
+    def _held(features: jax.Array, cloud_index: jax.Array, xyz: jax.Array | None):
+        """F_p (B, K, d) and p (B, K, 3) (None without xyz) of the actions' cloud points."""
+        return gather_points(features, cloud_index), None if xyz is None else gather_points(xyz, cloud_index)
 
     def __call__(
         self,
