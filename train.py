@@ -187,7 +187,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--init",
         default=None,
         help="motion-prior bundle (e.g. assets/checkpoints/motion_prior) whose parameters start the run "
-        "(fine-tuning; the optimiser starts fresh); same --model and --size",
+        "(fine-tuning; the optimiser starts fresh); same --model and --size. The bundle is checked "
+        "against this run's network before any object is built",
     )
     ap.add_argument(
         "--online-after",
@@ -319,24 +320,6 @@ def main(argv: list[str] | None = None) -> int:
 
     if args.mask_head is not None:
         model_cfg = overrides.get("model") or cfg.model
-        if args.init and not args.size and model_cfg.heads.mask != args.mask_head:
-            # the bundle's own network with another mask head: say now what initial_parameters would
-            # refuse after the objects are built
-            if model_cfg.heads.mask == "relational":
-                print(
-                    f"train: error: --init {args.init} has a relational mask head, whose parameters a "
-                    f"--mask-head {args.mask_head} network has no place for; drop --mask-head",
-                    file=sys.stderr,
-                )
-                return 2
-            if not args.init_partial:
-                print(
-                    f"train: error: --init {args.init} has a {model_cfg.heads.mask} mask head and lacks "
-                    f"the parameters --mask-head {args.mask_head} adds; pass --init-partial to start "
-                    "them fresh",
-                    file=sys.stderr,
-                )
-                return 2
         overrides["model"] = dataclasses.replace(
             model_cfg, heads=dataclasses.replace(model_cfg.heads, mask=args.mask_head)
         )
@@ -381,7 +364,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:  # before any work; train() checks the same
         training.check_augment(cfg)
-    except training.TrainingError as e:
+        if not args.resume:  # a resumed run keeps its checkpoint, whatever --init was
+            training.check_init(cfg)
+    except (training.TrainingError, InputError) as e:
         print(f"train: error: {e}", file=sys.stderr)
         return 2
     cfg = dataclasses.replace(cfg, time_budget_s=args.time_budget)  # per invocation, never inherited

@@ -262,22 +262,11 @@ def init_state(model, tx: optax.GradientTransformation, cfg: TrainConfig) -> Tra
     )
 
 
-def initial_parameters(
-    state: TrainState, tx: optax.GradientTransformation, cfg: TrainConfig
-) -> tuple[TrainState, list[str]]:
-    """``state`` with the parameters of the bundle ``cfg.init`` and a fresh optimiser state (fine-tuning).
-
-    The bundle must hold the same network as ``cfg.model`` (task and parameter shapes); otherwise a
-    :class:`TrainingError` names the bundle and the first differing parameter. With
-    ``cfg.init_partial`` the run's parameters that the bundle lacks keep their values in ``state``
-    (its fresh initialisation); a shape that differs, or a bundle parameter the run has no place
-    for, is still refused. Returns (state, names of the parameters kept fresh).
-    """
-    from mjx_iad.model import checkpoint as model_checkpoint
-
-    loaded = model_checkpoint.load(cfg.init, task=cfg.task)
-    ours = jax.tree_util.tree_flatten_with_path(state.params)[0]
-    theirs = dict(jax.tree_util.tree_flatten_with_path(loaded.params)[0])
+def _match_init(ours: list, theirs: dict, cfg: TrainConfig) -> list[str]:
+    """Names of this run's parameters that ``cfg.init``'s bundle lacks (kept fresh with
+    ``cfg.init_partial``); a :class:`TrainingError` naming the bundle and the first parameter that
+    differs otherwise. ``ours``: (path, leaf) pairs of the run's network, ``theirs``: {path: leaf} of
+    the bundle's (leaves: arrays or shape structs)."""
     fresh = []
     for path, leaf in ours:
         other = theirs.get(path)
@@ -294,10 +283,52 @@ def initial_parameters(
     extra = sorted(jax.tree_util.keystr(path) for path in set(theirs) - {path for path, _ in ours})
     if extra:
         raise TrainingError(
-            f"--init {cfg.init}: the bundle has {len(theirs)} parameters, this run's network {len(ours)} "
-            f"(e.g. {extra[0]} has no place in it); pass a bundle of the same "
-            "--model and --size"
+            f"--init {cfg.init}: the bundle has {len(theirs)} parameters, this run's network {len(ours)}, "
+            f"which has no place for {extra[0]}{f' and {len(extra) - 1} more' if len(extra) > 1 else ''}; "
+            "pass a bundle of the same --model and --size (and --mask-head)"
         )
+    return fresh
+
+
+def check_init(cfg: TrainConfig) -> list[str]:
+    """Before any work: raise a :class:`TrainingError` (or the bundle's :class:`InputError`) where the
+    bundle ``cfg.init`` cannot start ``cfg``'s network, by the rule :func:`initial_parameters` applies
+    (same parameter shapes; those the bundle lacks only with ``cfg.init_partial``). The run's
+    parameter shapes come from ``jax.eval_shape`` of the task's init (traced, not computed). Returns
+    the names that would start fresh ([] without ``cfg.init``)."""
+    if not cfg.init:
+        return []
+    from mjx_iad import tasks
+    from mjx_iad.model import checkpoint as model_checkpoint
+
+    task = tasks.get(cfg.task)
+    model = task.network(cfg.model)
+    shapes = jax.eval_shape(lambda key: task.init(model, key, cfg), jax.random.PRNGKey(cfg.seed))
+    loaded = model_checkpoint.load(cfg.init, task=cfg.task)
+    return _match_init(
+        jax.tree_util.tree_flatten_with_path(shapes)[0],
+        dict(jax.tree_util.tree_flatten_with_path(loaded.params)[0]),
+        cfg,
+    )
+
+
+def initial_parameters(
+    state: TrainState, tx: optax.GradientTransformation, cfg: TrainConfig
+) -> tuple[TrainState, list[str]]:
+    """``state`` with the parameters of the bundle ``cfg.init`` and a fresh optimiser state (fine-tuning).
+
+    The bundle must hold the same network as ``cfg.model`` (task and parameter shapes); otherwise a
+    :class:`TrainingError` names the bundle and the first differing parameter. With
+    ``cfg.init_partial`` the run's parameters that the bundle lacks keep their values in ``state``
+    (its fresh initialisation); a shape that differs, or a bundle parameter the run has no place
+    for, is still refused. Returns (state, names of the parameters kept fresh).
+    """
+    from mjx_iad.model import checkpoint as model_checkpoint
+
+    loaded = model_checkpoint.load(cfg.init, task=cfg.task)
+    ours = jax.tree_util.tree_flatten_with_path(state.params)[0]
+    theirs = dict(jax.tree_util.tree_flatten_with_path(loaded.params)[0])
+    fresh = _match_init(ours, theirs, cfg)
     params = jax.tree_util.tree_unflatten(
         jax.tree_util.tree_structure(state.params),
         [leaf if path not in theirs else jnp.asarray(theirs[path], leaf.dtype) for path, leaf in ours],
@@ -915,6 +946,8 @@ def train(cfg: TrainConfig, resume: bool = False, log=print, progress: bool = Tr
             "to SuctionConfig.distance"
         )
     check_augment(cfg)
+    if not resume:  # a resumed run keeps its checkpoint (the bundle may be gone)
+        check_init(cfg)
     save_config(cfg, engine, out)
     lib_cfg = LibraryConfig(num_points=cfg.surface_points, seed=cfg.seed)
     cache = Path(cfg.cache).resolve() if cfg.cache else out

@@ -484,6 +484,23 @@ def test_init_starts_from_a_bundle_with_a_fresh_optimiser_and_refuses_another_ne
     with pytest.raises(training.TrainingError, match="has no place"):
         training.initial_parameters(fresh, tx, dataclasses.replace(tc, init=str(back), init_partial=True))
 
+    # check_init, train.py's check before any object is built, gives every verdict above from the
+    # traced shapes alone: the same names kept fresh, the same refusals.
+    assert training.check_init(tc) == []  # no --init
+    assert training.check_init(dataclasses.replace(tc, init=str(bundle))) == []
+    assert set(training.check_init(dataclasses.replace(run, init_partial=True))) == new
+    for bad, match in (
+        (dataclasses.replace(tc, init=str(other), init_partial=True), r"\['backbone'\]\['stem'\]"),
+        (run, r"missing.*--init-partial"),
+        (dataclasses.replace(tc, init=str(back), init_partial=True), "has no place for"),
+        (
+            dataclasses.replace(tc, model=MotionPriorConfig.tiny(), init=str(bundle)),
+            "same --model and --size",
+        ),
+    ):
+        with pytest.raises(training.TrainingError, match=match):
+            training.check_init(bad)
+
 
 def test_motion_head_flag_and_a_joint_head_that_does_not_match_the_engine(tmp_path):
     """--motion-head reaches the network config; it is refused with --resume or another --model; a
