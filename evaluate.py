@@ -156,6 +156,22 @@ def _parser() -> argparse.ArgumentParser:
         "AnticipationConfig.temperature)",
     )
     ap.add_argument(
+        "--first-points",
+        type=int,
+        default=None,
+        help="N_p, the candidate points drawn from the unexamined points at a part's first step (paper: "
+        "1000; default AnticipationConfig.first_points)",
+    )
+    ap.add_argument(
+        "--later-points",
+        type=int,
+        default=None,
+        help="N_p at a part's later steps, drawn from its current mask; the first slot always holds the "
+        "previous action's point, so 1 keeps every action of a part at the point its first action "
+        "chose, moved with the part, and chooses only the direction anew (paper: 250; default "
+        "AnticipationConfig.later_points)",
+    )
+    ap.add_argument(
         "--min-confidence",
         type=float,
         default=None,
@@ -369,6 +385,8 @@ def main(argv: list[str] | None = None) -> int:
         k: getattr(args, k)
         for k in (
             "temperature",
+            "first_points",
+            "later_points",
             "min_confidence",
             "min_movability",
             "end_state_rule",

@@ -820,6 +820,8 @@ def test_cli_help_lists_every_flag(capsys):
         "--seed",
         "--frames-per-action",
         "--temperature",
+        "--first-points",
+        "--later-points",
         "--min-confidence",
         "--min-movability",
         "--end-state-rule",
@@ -844,6 +846,8 @@ def test_cli_help_lists_every_flag(capsys):
     [
         ["--temperature", "0"],
         ["--temperature", "-1"],
+        ["--first-points", "0"],
+        ["--later-points", "0"],
         ["--min-movability", "-0.1"],
         ["--min-confidence", "1"],
         ["--min-confidence", "-0.5"],
