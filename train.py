@@ -364,9 +364,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:  # before any work; train() checks the same
         training.check_augment(cfg)
-        if not args.resume:  # a resumed run keeps its checkpoint, whatever --init was
-            training.check_init(cfg)
-    except (training.TrainingError, InputError) as e:
+    except training.TrainingError as e:
         print(f"train: error: {e}", file=sys.stderr)
         return 2
     cfg = dataclasses.replace(cfg, time_budget_s=args.time_budget)  # per invocation, never inherited
@@ -394,6 +392,14 @@ def main(argv: list[str] | None = None) -> int:
         if v < 1:
             print(f"train: error: {flag} must be positive (got {v})", file=sys.stderr)
             return 2
+    try:  # after the value checks above, since it traces the network at --points
+        training.check_init(cfg, resume=args.resume)
+    except training.TrainingError as e:
+        print(f"train: error: {e}", file=sys.stderr)
+        return 2
+    except InputError as e:
+        print(f"train: error: --init: {e}", file=sys.stderr)
+        return 2
     try:
         summary = training.train(cfg, resume=args.resume, progress=not args.no_progress)
     except (training.TrainingError, InputError) as e:

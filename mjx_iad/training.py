@@ -266,45 +266,67 @@ def _match_init(ours: list, theirs: dict, cfg: TrainConfig) -> list[str]:
     """Names of this run's parameters that ``cfg.init``'s bundle lacks (kept fresh with
     ``cfg.init_partial``); a :class:`TrainingError` naming the bundle and the first parameter that
     differs otherwise. ``ours``: (path, leaf) pairs of the run's network, ``theirs``: {path: leaf} of
-    the bundle's (leaves: arrays or shape structs)."""
-    fresh = []
-    for path, leaf in ours:
-        other = theirs.get(path)
-        name = jax.tree_util.keystr(path)
-        if other is None and cfg.init_partial:
-            fresh.append(name)
-        elif other is None or other.shape != leaf.shape:
-            found = "missing" if other is None else f"shape {other.shape}"
-            hint = "" if other is not None else " (or --init-partial to start the parameters it lacks fresh)"
-            raise TrainingError(
-                f"--init {cfg.init}: parameter {name} is {found} there, {leaf.shape} in this run's network; "
-                f"pass a bundle of the same --model and --size{hint}"
-            )
-    extra = sorted(jax.tree_util.keystr(path) for path in set(theirs) - {path for path, _ in ours})
+    the bundle's (leaves: arrays or shape structs).
+
+    Every difference is collected first, so the refusal names what no flag of this run can mend (a
+    shape that differs, a bundle parameter with no place in the network) before the parameters the
+    bundle lacks, and suggests ``--init-partial`` only where those are the only difference."""
+    ours_paths = {path for path, _ in ours}
+    missing = [jax.tree_util.keystr(path) for path, _ in ours if path not in theirs]
+    shapes = [
+        (jax.tree_util.keystr(path), theirs[path].shape, leaf.shape)
+        for path, leaf in ours
+        if path in theirs and theirs[path].shape != leaf.shape
+    ]
+    extra = sorted(jax.tree_util.keystr(path) for path in set(theirs) - ours_paths)
+    same = "pass a bundle of the same --model, --size and heads (--motion-head, --mask-head)"
+    if shapes:
+        name, there, here = shapes[0]
+        more = f" (and {len(shapes) - 1} more)" if len(shapes) > 1 else ""
+        raise TrainingError(
+            f"--init {cfg.init}: parameter {name} is shape {there} there, {here} in this run's network{more}; "
+            f"{same}"
+        )
     if extra:
+        more = f" and {len(extra) - 1} more" if len(extra) > 1 else ""
         raise TrainingError(
             f"--init {cfg.init}: the bundle has {len(theirs)} parameters, this run's network {len(ours)}, "
-            f"which has no place for {extra[0]}{f' and {len(extra) - 1} more' if len(extra) > 1 else ''}; "
-            "pass a bundle of the same --model and --size (and --mask-head)"
+            f"which has no place for {extra[0]}{more}; {same}"
         )
-    return fresh
+    if missing and not cfg.init_partial:
+        more = f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""
+        raise TrainingError(
+            f"--init {cfg.init}: parameter {missing[0]} of this run's network is missing there{more}; "
+            f"{same}, or --init-partial to start the parameters it lacks fresh"
+        )
+    return missing
 
 
-def check_init(cfg: TrainConfig) -> list[str]:
+def has_checkpoint(out) -> bool:
+    """Whether the run folder ``out`` holds a finished checkpoint step (orbax's integer-named step
+    folders; a step still being written carries a temporary suffix)."""
+    ckpt_dir = Path(out) / "checkpoints"
+    return ckpt_dir.is_dir() and any(p.name.isdigit() for p in ckpt_dir.iterdir())
+
+
+def check_init(cfg: TrainConfig, resume: bool = False) -> list[str]:
     """Before any work: raise a :class:`TrainingError` (or the bundle's :class:`InputError`) where the
     bundle ``cfg.init`` cannot start ``cfg``'s network, by the rule :func:`initial_parameters` applies
     (same parameter shapes; those the bundle lacks only with ``cfg.init_partial``). The run's
     parameter shapes come from ``jax.eval_shape`` of the task's init (traced, not computed). Returns
-    the names that would start fresh ([] without ``cfg.init``)."""
-    if not cfg.init:
+    the names that would start fresh: [] without ``cfg.init``, or on a ``resume`` whose run folder
+    holds a checkpoint (the run continues from it and never reads the bundle, which may be gone)."""
+    if not cfg.init or (resume and has_checkpoint(cfg.out)):
         return []
+    if cfg.points < 1:
+        raise TrainingError(f"--points must be positive (got {cfg.points})")
     from mjx_iad import tasks
     from mjx_iad.model import checkpoint as model_checkpoint
 
+    loaded = model_checkpoint.load(cfg.init, task=cfg.task)  # a bad bundle fails before any trace
     task = tasks.get(cfg.task)
     model = task.network(cfg.model)
     shapes = jax.eval_shape(lambda key: task.init(model, key, cfg), jax.random.PRNGKey(cfg.seed))
-    loaded = model_checkpoint.load(cfg.init, task=cfg.task)
     return _match_init(
         jax.tree_util.tree_flatten_with_path(shapes)[0],
         dict(jax.tree_util.tree_flatten_with_path(loaded.params)[0]),
@@ -946,8 +968,7 @@ def train(cfg: TrainConfig, resume: bool = False, log=print, progress: bool = Tr
             "to SuctionConfig.distance"
         )
     check_augment(cfg)
-    if not resume:  # a resumed run keeps its checkpoint (the bundle may be gone)
-        check_init(cfg)
+    check_init(cfg, resume)
     save_config(cfg, engine, out)
     lib_cfg = LibraryConfig(num_points=cfg.surface_points, seed=cfg.seed)
     cache = Path(cfg.cache).resolve() if cfg.cache else out

@@ -495,11 +495,23 @@ def test_init_starts_from_a_bundle_with_a_fresh_optimiser_and_refuses_another_ne
         (dataclasses.replace(tc, init=str(back), init_partial=True), "has no place for"),
         (
             dataclasses.replace(tc, model=MotionPriorConfig.tiny(), init=str(bundle)),
-            "same --model and --size",
+            r"parameter \['backbone'\]\S* is shape \(",
         ),
     ):
         with pytest.raises(training.TrainingError, match=match):
             training.check_init(bad)
+    from converters.errors import InputError
+
+    # A resume whose run folder holds a checkpoint never reads the bundle (it may be gone); one
+    # without a finished step (orbax's temporary suffix) starts from the bundle, so checks it.
+    gone = dataclasses.replace(tc, init=str(tmp_path / "gone"), out=str(tmp_path / "run"))
+    (tmp_path / "run" / "checkpoints" / "250.orbax-checkpoint-tmp-1").mkdir(parents=True)
+    with pytest.raises(InputError, match="gone"):
+        training.check_init(gone, resume=True)
+    (tmp_path / "run" / "checkpoints" / "200").mkdir()
+    assert training.check_init(gone, resume=True) == []
+    with pytest.raises(InputError, match="gone"):
+        training.check_init(gone)
 
 
 def test_motion_head_flag_and_a_joint_head_that_does_not_match_the_engine(tmp_path):
@@ -574,6 +586,16 @@ def test_mask_head_and_init_partial_flags_reach_the_config_and_bad_uses_are_refu
     for argv in ([], ["--init", str(split), "--resume"]):
         assert train_cli.main(["--init-partial", *argv, "--out", out]) == 2
         assert "--init-partial goes with --init" in capsys.readouterr().err
+    # training.check_init refuses before any object is built (train is never reached): a bundle of
+    # another --size, a bundle that is not there, and --points that the network cannot be traced at.
+    for argv, message in (
+        (["--init", str(split), "--size", "small"], "is shape"),
+        (["--init", str(tmp_path / "nothing"), "--size", "small"], "--init: "),
+        (["--init", str(split), "--points", "0"], "--points must be positive"),
+    ):
+        seen.clear()
+        assert train_cli.main([*argv, "--preset", "cpu", "--out", out]) == 2, argv
+        assert message in capsys.readouterr().err and not seen, argv
 
 
 def test_moving_weight_flag_reaches_the_loss_and_bad_uses_are_refused(tmp_path, monkeypatch):
