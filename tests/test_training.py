@@ -12,6 +12,7 @@ import numpy as np
 import optax
 import pytest
 
+from converters.errors import InputError
 from mjx_iad import training
 from mjx_iad.model import MotionPrior, MotionPriorConfig
 from mjx_iad.model import checkpoint as model_checkpoint
@@ -399,8 +400,6 @@ def test_time_budget_fits_the_schedule_and_stops_in_time(monkeypatch):
 
 
 def test_bundle_round_trip_and_bad_bundle(tmp_path):
-    from converters.errors import InputError
-
     cfg = MotionPriorConfig.small()
     model = MotionPrior(cfg)
     tc = training.TrainConfig(points=128)
@@ -500,8 +499,6 @@ def test_init_starts_from_a_bundle_with_a_fresh_optimiser_and_refuses_another_ne
     ):
         with pytest.raises(training.TrainingError, match=match):
             training.check_init(bad)
-    from converters.errors import InputError
-
     # A resume whose run folder holds a checkpoint never reads the bundle (it may be gone); one
     # without a finished step (orbax's temporary suffix) starts from the bundle, so checks it.
     gone = dataclasses.replace(tc, init=str(tmp_path / "gone"), out=str(tmp_path / "run"))
@@ -707,7 +704,6 @@ def test_online_sampler_flags_reach_the_config_and_bad_uses_are_refused(tmp_path
     import json
 
     import train as train_cli
-    from converters.errors import InputError
 
     seen = {}
 
@@ -745,8 +741,6 @@ def test_static_fraction_reaches_the_engine():
 def test_objects_of_test_categories_are_refused(tmp_path, two_link_model):
     """--objects must not train on the 10 test categories unless --all-categories; bad folders say so."""
     import json
-
-    from converters.errors import InputError
 
     obj = tmp_path / "objs" / "table_0"
     shutil.copytree(two_link_model.parent, obj)
