@@ -303,10 +303,11 @@ def _match_init(ours: list, theirs: dict, cfg: TrainConfig) -> list[str]:
 
 
 def has_checkpoint(out) -> bool:
-    """Whether the run folder ``out`` holds a finished checkpoint step (orbax's integer-named step
-    folders; a step still being written carries a temporary suffix)."""
-    ckpt_dir = Path(out) / "checkpoints"
-    return ckpt_dir.is_dir() and any(p.name.isdigit() for p in ckpt_dir.iterdir())
+    """Whether the run folder ``out`` holds a finished checkpoint step, by orbax's own step listing
+    (the one ``train``'s CheckpointManager resumes from; a step still being written is not listed)."""
+    import orbax.checkpoint as ocp
+
+    return bool(ocp.utils.checkpoint_steps(Path(out) / "checkpoints"))
 
 
 def check_init(cfg: TrainConfig, resume: bool = False) -> list[str]:
