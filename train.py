@@ -336,75 +336,45 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         overrides["model"] = dataclasses.replace(model_cfg, backbone=backbone)
 
-    cfg = dataclasses.replace(cfg, **{k: v for k, v in overrides.items() if v is not None})
-    if args.moving_weight is not None:
-        if args.resume or args.model != "motion_prior":
-            print("train: error: --moving-weight is for new motion_prior runs", file=sys.stderr)
-            return 2
-        if not args.moving_weight > 0:
-            print(
-                f"train: error: --moving-weight must be positive (got {args.moving_weight})", file=sys.stderr
-            )
-            return 2
-        cfg = dataclasses.replace(cfg, loss=dataclasses.replace(cfg.loss, moving_weight=args.moving_weight))
-    if args.confidence is not None:
-        if args.resume or args.model != "motion_prior":
-            print("train: error: --confidence is for new motion_prior runs", file=sys.stderr)
-            return 2
-        cfg = dataclasses.replace(cfg, loss=dataclasses.replace(cfg.loss, confidence=args.confidence))
-    for flag, field in (("--mix-fraction", "mix_fraction"), ("--roll", "roll")):
-        value = getattr(args, field)
-        if value is not None:
-            if args.resume:
-                print(f"train: error: {flag} is for new motion_prior runs", file=sys.stderr)
+    try:  # TrainConfig refuses values out of range when built (ConfigError, naming the flag)
+        cfg = dataclasses.replace(cfg, **{k: v for k, v in overrides.items() if v is not None})
+        if args.moving_weight is not None:
+            if args.resume or args.model != "motion_prior":
+                print("train: error: --moving-weight is for new motion_prior runs", file=sys.stderr)
                 return 2
-            cfg = dataclasses.replace(cfg, augment=dataclasses.replace(cfg.augment, **{field: value}))
-    if args.resume and (args.online_sampler is not None or args.online_candidates is not None):
-        print("train: error: --online-sampler and --online-candidates are for new runs", file=sys.stderr)
-        return 2
-    try:  # before any work; train() checks the same
-        training.check_augment(cfg)
-    except training.TrainingError as e:
-        print(f"train: error: {e}", file=sys.stderr)
-        return 2
-    cfg = dataclasses.replace(cfg, time_budget_s=args.time_budget)  # per invocation, never inherited
-    if args.time_budget is not None and args.time_budget <= 0:
-        print(f"train: error: --time-budget must be positive (got {args.time_budget})", file=sys.stderr)
-        return 2
-    if not 0.0 <= cfg.static_fraction < 1.0:
-        print(
-            f"train: error: --static-fraction must be in [0, 1) (got {cfg.static_fraction})", file=sys.stderr
-        )
-        return 2
-    if not 0.0 <= cfg.joint_fraction <= 1.0:
-        print(f"train: error: --joint-fraction must be in [0, 1] (got {cfg.joint_fraction})", file=sys.stderr)
-        return 2
-    for flag, v in (
-        ("--steps", cfg.steps),
-        ("--states", cfg.states),
-        ("--actions-per-state", cfg.actions_per_state),
-        ("--points", cfg.points),
-        ("--log-every", cfg.log_every),
-        ("--checkpoint-every", cfg.checkpoint_every),
-        ("--validate-every", cfg.validate_every),
-        ("--online-candidates", cfg.online_candidates),
-    ):
-        if v < 1:
-            print(f"train: error: {flag} must be positive (got {v})", file=sys.stderr)
+            if not args.moving_weight > 0:
+                print(
+                    f"train: error: --moving-weight must be positive (got {args.moving_weight})",
+                    file=sys.stderr,
+                )
+                return 2
+            cfg = dataclasses.replace(
+                cfg, loss=dataclasses.replace(cfg.loss, moving_weight=args.moving_weight)
+            )
+        if args.confidence is not None:
+            if args.resume or args.model != "motion_prior":
+                print("train: error: --confidence is for new motion_prior runs", file=sys.stderr)
+                return 2
+            cfg = dataclasses.replace(cfg, loss=dataclasses.replace(cfg.loss, confidence=args.confidence))
+        for flag, field in (("--mix-fraction", "mix_fraction"), ("--roll", "roll")):
+            value = getattr(args, field)
+            if value is not None:
+                if args.resume:
+                    print(f"train: error: {flag} is for new motion_prior runs", file=sys.stderr)
+                    return 2
+                cfg = dataclasses.replace(cfg, augment=dataclasses.replace(cfg.augment, **{field: value}))
+        if args.resume and (args.online_sampler is not None or args.online_candidates is not None):
+            print("train: error: --online-sampler and --online-candidates are for new runs", file=sys.stderr)
             return 2
-    try:  # after the value checks above, since it traces the network at --points
-        training.check_init(cfg, resume=args.resume)
-    except training.TrainingError as e:
+        cfg = dataclasses.replace(cfg, time_budget_s=args.time_budget)  # per invocation, never inherited
+    except training.ConfigError as e:
         print(f"train: error: {e}", file=sys.stderr)
-        return 2
-    except InputError as e:
-        print(f"train: error: --init: {e}", file=sys.stderr)
         return 2
     try:
         summary = training.train(cfg, resume=args.resume, progress=not args.no_progress)
-    except (training.TrainingError, InputError) as e:
+    except (training.TrainingError, InputError) as e:  # ConfigError (--init, ...) before any work: usage
         print(f"train: error: {e}", file=sys.stderr)
-        return 1 if isinstance(e, training.TrainingError) else 2
+        return 1 if isinstance(e, training.TrainingError) and not isinstance(e, training.ConfigError) else 2
     val = summary.get("validation", {})
     print(
         f"trained {summary['step']} steps ({summary['pairs_seen']:,} pairs) in {summary['wall_s']:.0f} s; "

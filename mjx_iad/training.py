@@ -49,7 +49,31 @@ class TrainingError(RuntimeError):
     """A training run cannot go on (non-finite loss, incompatible resume); the message says why and what to do."""
 
 
+class ConfigError(TrainingError):
+    """A run that cannot start: a value out of range (:class:`TrainConfig` refuses it when built) or an
+    ``--init`` bundle that does not fit the network (:func:`check_init`). Raised before any work;
+    train.py exits 2 (a usage error) on it, 1 on the other :class:`TrainingError` s."""
+
+
 ONLINE_SAMPLERS = ("part", "loop")  # TrainConfig.online_sampler
+# TrainConfig's counts that must be >= 1, with the train.py flag that sets each.
+COUNT_FLAGS = (
+    ("steps", "--steps"),
+    ("states", "--states"),
+    ("actions_per_state", "--actions-per-state"),
+    ("points", "--points"),
+    ("surface_points", "TrainConfig.surface_points"),
+    ("zbuffer", "TrainConfig.zbuffer"),
+    ("objects", "--num-objects"),
+    ("val_objects", "TrainConfig.val_objects"),
+    ("val_states", "TrainConfig.val_states"),
+    ("val_actions", "TrainConfig.val_actions"),
+    ("log_every", "--log-every"),
+    ("checkpoint_every", "--checkpoint-every"),
+    ("validate_every", "--validate-every"),
+    ("keep_checkpoints", "TrainConfig.keep_checkpoints"),
+    ("online_candidates", "--online-candidates"),
+)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -137,6 +161,31 @@ class TrainConfig:
         from converters.errors import require_choice
 
         require_choice(self.online_sampler, ONLINE_SAMPLERS, "TrainConfig.online_sampler", "sampler")
+        # Each field's bound, named by its train.py flag (the fields a flag sets) so that a CLI user and a
+        # library caller read the same refusal.
+        for name, flag in COUNT_FLAGS:
+            value = getattr(self, name)
+            if not value >= 1:
+                raise ConfigError(f"{flag} must be positive (got {value}; TrainConfig.{name})")
+        for name, flag, low, high, closed in (
+            ("static_fraction", "--static-fraction", 0.0, 1.0, False),
+            ("joint_fraction", "--joint-fraction", 0.0, 1.0, True),
+            ("online_fraction", "--online-fraction", 0.0, 1.0, True),
+        ):
+            value = getattr(self, name)
+            if not (low <= value <= high and (closed or value < high)):
+                bounds = f"[{low:g}, {high:g}{']' if closed else ')'}"
+                raise ConfigError(f"{flag} must be in {bounds} (got {value}; TrainConfig.{name})")
+        if not (self.learning_rate > 0 and self.warmup_steps >= 0 and self.online_after >= 0):
+            raise ConfigError(
+                f"--lr must be positive and --warmup, --online-after not negative (got {self.learning_rate}, "
+                f"{self.warmup_steps}, {self.online_after})"
+            )
+        if self.time_budget_s is not None and not self.time_budget_s > 0:
+            raise ConfigError(
+                f"--time-budget must be positive (got {self.time_budget_s} s; TrainConfig.time_budget_s)"
+            )
+        check_augment(self)
 
     @property
     def pairs_per_step(self) -> int:
@@ -264,7 +313,7 @@ def init_state(model, tx: optax.GradientTransformation, cfg: TrainConfig) -> Tra
 
 def _match_init(ours: list, theirs: dict, cfg: TrainConfig) -> list[str]:
     """Names of this run's parameters that ``cfg.init``'s bundle lacks (kept fresh with
-    ``cfg.init_partial``); a :class:`TrainingError` naming the bundle and the first parameter that
+    ``cfg.init_partial``); a :class:`ConfigError` naming the bundle and the first parameter that
     differs otherwise. ``ours``: (path, leaf) pairs of the run's network, ``theirs``: {path: leaf} of
     the bundle's (leaves: arrays or shape structs).
 
@@ -283,19 +332,19 @@ def _match_init(ours: list, theirs: dict, cfg: TrainConfig) -> list[str]:
     if shapes:
         name, there, here = shapes[0]
         more = f" (and {len(shapes) - 1} more)" if len(shapes) > 1 else ""
-        raise TrainingError(
+        raise ConfigError(
             f"--init {cfg.init}: parameter {name} is shape {there} there, {here} in this run's network{more}; "
             f"{same}"
         )
     if extra:
         more = f" and {len(extra) - 1} more" if len(extra) > 1 else ""
-        raise TrainingError(
+        raise ConfigError(
             f"--init {cfg.init}: the bundle has {len(theirs)} parameters, this run's network {len(ours)}, "
             f"which has no place for {extra[0]}{more}; {same}"
         )
     if missing and not cfg.init_partial:
         more = f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""
-        raise TrainingError(
+        raise ConfigError(
             f"--init {cfg.init}: parameter {missing[0]} of this run's network is missing there{more}; "
             f"{same}, or --init-partial to start the parameters it lacks fresh"
         )
@@ -311,20 +360,23 @@ def has_checkpoint(out) -> bool:
 
 
 def check_init(cfg: TrainConfig, resume: bool = False) -> list[str]:
-    """Before any work: raise a :class:`TrainingError` (or the bundle's :class:`InputError`) where the
-    bundle ``cfg.init`` cannot start ``cfg``'s network, by the rule :func:`initial_parameters` applies
-    (same parameter shapes; those the bundle lacks only with ``cfg.init_partial``). The run's
-    parameter shapes come from ``jax.eval_shape`` of the task's init (traced, not computed). Returns
-    the names that would start fresh: [] without ``cfg.init``, or on a ``resume`` whose run folder
-    holds a checkpoint (the run continues from it and never reads the bundle, which may be gone)."""
+    """Before any work (:func:`train` calls it first): raise a :class:`ConfigError` where the bundle
+    ``cfg.init`` cannot start ``cfg``'s network, by the rule :func:`initial_parameters` applies (same
+    parameter shapes; those the bundle lacks only with ``cfg.init_partial``), or cannot be read (the
+    bundle's :class:`InputError`, prefixed with ``--init``). The run's parameter shapes come from
+    ``jax.eval_shape`` of the task's init (traced, not computed). Returns the names that would start
+    fresh: [] without ``cfg.init``, or on a ``resume`` whose run folder holds a checkpoint (the run
+    continues from it and never reads the bundle, which may be gone)."""
     if not cfg.init or (resume and has_checkpoint(cfg.out)):
         return []
-    if cfg.points < 1:
-        raise TrainingError(f"--points must be positive (got {cfg.points})")
+    from converters.errors import InputError
     from mjx_iad import tasks
     from mjx_iad.model import checkpoint as model_checkpoint
 
-    loaded = model_checkpoint.load(cfg.init, task=cfg.task)  # a bad bundle fails before any trace
+    try:  # a bad bundle fails before any trace
+        loaded = model_checkpoint.load(cfg.init, task=cfg.task)
+    except InputError as e:
+        raise ConfigError(f"--init: {e}") from e
     task = tasks.get(cfg.task)
     model = task.network(cfg.model)
     shapes = jax.eval_shape(lambda key: task.init(model, key, cfg), jax.random.PRNGKey(cfg.seed))
@@ -453,18 +505,18 @@ def roll_about_optical_axis(key: jax.Array, xyz, features, position, direction, 
 
 
 def check_augment(cfg: TrainConfig) -> None:
-    """Raise a :class:`TrainingError` naming the flag where ``cfg.augment``'s motion-prior
+    """Raise a :class:`ConfigError` naming the flag where ``cfg.augment``'s motion-prior
     augmentations are out of range (mix_fraction in [0, 1], mix_shift >= 0, roll in [0, pi]) or set
-    for another network, which does not read them."""
+    for another network, which does not read them. :class:`TrainConfig` calls it when built."""
     a = cfg.augment
     if not 0.0 <= a.mix_fraction <= 1.0 or a.mix_shift < 0:
-        raise TrainingError(
+        raise ConfigError(
             f"--mix-fraction must be in [0, 1] and mix_shift >= 0 (got {a.mix_fraction}, {a.mix_shift} m)"
         )
     if not 0.0 <= a.roll <= math.pi:
-        raise TrainingError(f"--roll must be in [0, pi] radians (got {a.roll})")
+        raise ConfigError(f"--roll must be in [0, pi] radians (got {a.roll})")
     if (a.mix_fraction > 0 or a.roll > 0) and cfg.task != "motion_prior":
-        raise TrainingError(
+        raise ConfigError(
             f"mix_fraction and roll are the motion prior's augmentations (its labels follow them); "
             f"the {cfg.task} network does not read them: leave --mix-fraction and --roll at 0"
         )
@@ -955,21 +1007,22 @@ def train(cfg: TrainConfig, resume: bool = False, log=print, progress: bool = Tr
     from mjx_iad.model import checkpoint as model_checkpoint
     from mjx_iad.sim.library import LibraryConfig, build_library
 
-    out = Path(cfg.out).resolve()
-    out.mkdir(parents=True, exist_ok=True)
+    # What can refuse the run does so before any folder or object is made (TrainConfig has checked its
+    # own values when built).
     t_start = time.perf_counter()
     engine = make_engine(cfg)
     heads_cfg = getattr(cfg.model, "heads", None)
     if getattr(heads_cfg, "motion", "direct") == "joint" and not np.isclose(
         heads_cfg.action_distance, engine.cfg.suction.distance
     ):
-        raise TrainingError(
+        raise ConfigError(
             f"the joint motion head moves p by action_distance = {heads_cfg.action_distance} m but the "
             f"engine's actions are {engine.cfg.suction.distance} m long; set HeadConfig.action_distance "
             "to SuctionConfig.distance"
         )
-    check_augment(cfg)
     check_init(cfg, resume)
+    out = Path(cfg.out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
     save_config(cfg, engine, out)
     lib_cfg = LibraryConfig(num_points=cfg.surface_points, seed=cfg.seed)
     cache = Path(cfg.cache).resolve() if cfg.cache else out

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import shutil
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -232,13 +233,12 @@ def test_mix_fraction_flag_and_refusals(tmp_path, monkeypatch):
     assert seen["cfg"].augment.roll == 0.5
     assert train_cli.main(["--roll", "4", "--preset", "cpu", "--out", str(tmp_path / "h")]) == 2
     assert train_cli.main(["--roll", "0.5", "--model", "classifier", "--out", str(tmp_path / "i")]) == 2
-    monkeypatch.undo()
-    cfg = dataclasses.replace(
-        training.preset("cpu", task="classifier", out=str(tmp_path / "e")),
-        augment=training.AugmentConfig(mix_fraction=0.5),
-    )
-    with pytest.raises(training.TrainingError, match="mix-fraction"):
-        training.train(cfg, progress=False)
+    # A library caller meets the same refusal: TrainConfig checks its augmentations when built.
+    with pytest.raises(training.ConfigError, match="mix-fraction"):
+        dataclasses.replace(
+            training.preset("cpu", task="classifier", out=str(tmp_path / "e")),
+            augment=training.AugmentConfig(mix_fraction=0.5),
+        )
 
 
 def test_grid_size_flag_changes_only_the_grid_of_the_network(tmp_path, monkeypatch):
@@ -503,11 +503,12 @@ def test_init_starts_from_a_bundle_with_a_fresh_optimiser_and_refuses_another_ne
     # without a finished step (orbax's temporary suffix) starts from the bundle, so checks it.
     gone = dataclasses.replace(tc, init=str(tmp_path / "gone"), out=str(tmp_path / "run"))
     (tmp_path / "run" / "checkpoints" / "250.orbax-checkpoint-tmp-1").mkdir(parents=True)
-    with pytest.raises(InputError, match="gone"):
+    with pytest.raises(training.ConfigError, match="--init: .*gone") as refused:
         training.check_init(gone, resume=True)
+    assert isinstance(refused.value.__cause__, InputError)  # the bundle's own error, kept as the cause
     (tmp_path / "run" / "checkpoints" / "200").mkdir()
     assert training.check_init(gone, resume=True) == []
-    with pytest.raises(InputError, match="gone"):
+    with pytest.raises(training.ConfigError, match="gone"):
         training.check_init(gone)
 
 
@@ -573,26 +574,29 @@ def test_mask_head_and_init_partial_flags_reach_the_config_and_bad_uses_are_refu
     assert seen["cfg"].model.heads.mask == "relational" and seen["cfg"].init_partial
     assert seen["cfg"].model.backbone == cfg.backbone  # the bundle's own network otherwise
     capsys.readouterr()
-    assert train_cli.main(grown) == 2
-    assert "--init-partial" in capsys.readouterr().err
-    assert train_cli.main(["--init", str(relational), "--mask-head", "split", "--out", out]) == 2
-    assert "no place for" in capsys.readouterr().err
     for argv in (["--resume"], ["--model", "where2act"]):
         assert train_cli.main(["--mask-head", "relational", *argv, "--out", out]) == 2
         assert "--mask-head is for new motion_prior runs" in capsys.readouterr().err
     for argv in ([], ["--init", str(split), "--resume"]):
         assert train_cli.main(["--init-partial", *argv, "--out", out]) == 2
         assert "--init-partial goes with --init" in capsys.readouterr().err
-    # training.check_init refuses before any object is built (train is never reached): a bundle of
-    # another --size, a bundle that is not there, and --points that the network cannot be traced at.
+    seen.clear()
+    assert train_cli.main(["--init", str(split), "--points", "0", "--preset", "cpu", "--out", out]) == 2
+    assert "--points must be positive" in capsys.readouterr().err and not seen  # TrainConfig refuses it
+    # The real train(): an --init bundle that cannot start the network is refused as a usage error
+    # (exit 2) by its first check, before the run folder or any object is made: a mask head that differs
+    # without --init-partial, a relational bundle into a split network, a bundle of another --size, and
+    # a bundle that is not there.
+    monkeypatch.undo()
     for argv, message in (
+        (grown, "--init-partial"),
+        (["--init", str(relational), "--mask-head", "split"], "no place for"),
         (["--init", str(split), "--size", "small"], "is shape"),
         (["--init", str(tmp_path / "nothing"), "--size", "small"], "--init: "),
-        (["--init", str(split), "--points", "0"], "--points must be positive"),
     ):
-        seen.clear()
-        assert train_cli.main([*argv, "--preset", "cpu", "--out", out]) == 2, argv
-        assert message in capsys.readouterr().err and not seen, argv
+        fresh = str(tmp_path / "refused")
+        assert train_cli.main([*argv, "--preset", "cpu", "--out", fresh]) == 2, argv
+        assert message in capsys.readouterr().err and not Path(fresh).exists(), argv
 
 
 def test_moving_weight_flag_reaches_the_loss_and_bad_uses_are_refused(tmp_path, monkeypatch):
@@ -729,6 +733,33 @@ def test_online_sampler_flags_reach_the_config_and_bad_uses_are_refused(tmp_path
         seen.clear()
         assert train_cli.main(["--resume", "--out", str(run), flag, value]) == 2
         assert not seen
+
+
+@pytest.mark.parametrize(
+    "field, value, flag",
+    [
+        ("steps", 0, "--steps"),
+        ("points", 0, "--points"),
+        ("actions_per_state", -1, "--actions-per-state"),
+        ("online_candidates", 0, "--online-candidates"),
+        ("val_states", 0, "TrainConfig.val_states"),
+        ("static_fraction", 1.0, "--static-fraction"),
+        ("joint_fraction", 1.5, "--joint-fraction"),
+        ("online_fraction", -0.1, "--online-fraction"),
+        ("learning_rate", 0.0, "--lr"),
+        ("time_budget_s", 0.0, "--time-budget"),
+        ("static_fraction", float("nan"), "--static-fraction"),
+    ],
+)
+def test_config_refuses_values_out_of_range_naming_the_flag(field, value, flag):
+    """TrainConfig checks its own values when built (and on every dataclasses.replace): a library
+    caller and train.py read the same refusal, which names the flag that sets the field."""
+    with pytest.raises(training.ConfigError, match=flag):
+        training.TrainConfig(**{field: value})
+    with pytest.raises(training.ConfigError, match=flag):
+        dataclasses.replace(training.preset("gpu"), **{field: value})
+    ok = {"static_fraction": 0.0, "joint_fraction": 1.0, "online_fraction": 1.0, "time_budget_s": None}
+    assert training.TrainConfig(**{field: ok.get(field, 1)})  # the bound itself is allowed
 
 
 def test_static_fraction_reaches_the_engine():
