@@ -258,6 +258,16 @@ def _parser() -> argparse.ArgumentParser:
         "(default LoopConfig.mask_update)",
     )
     ap.add_argument(
+        "--masks",
+        choices=("predicted", "true"),
+        default=None,
+        help="ours: the step masks. predicted = the prior's (the method); true = a diagnostic (as "
+        "--observed true is for the estimator): each planned action's mask is the one a perfect mask head "
+        "would give, the S_0 points that move with p's part (a static p: the static points) not yet "
+        "examined, while the prior still chooses the actions and anticipates their motion "
+        "(default LoopConfig.masks)",
+    )
+    ap.add_argument(
         "--part-map",
         choices=("held", "mask"),
         default=None,
@@ -416,6 +426,7 @@ def main(argv: list[str] | None = None) -> int:
                         "action_anchor",
                         "state_update",
                         "mask_update",
+                        "masks",
                         "twin_state",
                         "region_border",
                     )

@@ -762,6 +762,7 @@ class Advance:
     xyz: np.ndarray  # (N, 3) S_t
     normal: np.ndarray  # (N, 3)
     mask: np.ndarray  # (N,) bool the predicted mask (what moves with p)
+    allowed: np.ndarray  # (N,) bool the points that may move (not yet examined: 1 - B)
 
 
 def anticipate(
@@ -838,11 +839,19 @@ def anticipate(
 
 
 def _fed_back(feedback, i: int, args: tuple, result: tuple) -> tuple:
-    scores, point, transform, _, direction_index, phase = args
+    scores, point, transform, allowed, direction_index, phase = args
     mask = result[0]
     xyz, normal = scores["_xyz"], np.asarray(scores["_normal"])
     advance = Advance(
-        phase, point, xyz[point].copy(), scores["directions"][direction_index], transform, xyz, normal, mask
+        phase,
+        point,
+        xyz[point].copy(),
+        scores["directions"][direction_index],
+        transform,
+        xyz,
+        normal,
+        mask,
+        np.asarray(allowed, bool),
     )
     new_xyz, new_normal, still, mask = feedback(i, advance)
     return np.asarray(mask, bool), np.asarray(new_xyz, np.float32), np.asarray(new_normal, np.float32), still

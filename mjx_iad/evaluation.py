@@ -126,6 +126,13 @@ class LoopConfig:
     # would have taken them), so a mask that spills onto the static body next to a part does not
     # send the part's later actions there, and the next state does not move those points.
     mask_update: str = "predicted"
+    # ours: the step masks m_p. "predicted": the prior's (the method); "true": a diagnostic, like
+    # observed="true" for the estimator: every planned action's mask is the one a perfect mask head
+    # would give, the S_0 points that move with p's part (its own bodies and those of the parts nested
+    # in it; for a static p, the static body's points, as the training labels have it), among the points
+    # not yet examined. The prior still chooses the actions and anticipates their motion, so the run
+    # separates what the masks cost (coverage, the part memory, the anticipated state) from the rest.
+    masks: str = "predicted"
     left_behind_tolerance: float = 0.03  # metres: a depth sample agrees with a point within this
     cloud_points: int = 4096  # S_0 size for the twin methods (ours uses the prior's training N)
     trajectory_points: int = 512  # part points whose trajectories are compared (seeded subset)
@@ -148,6 +155,14 @@ class LoopConfig:
         require_choice(self.part_map, ("held", "mask"), "LoopConfig.part_map", "mapping")
         require_choice(self.state_update, ("predicted", "observed"), "LoopConfig.state_update", "update")
         require_choice(self.mask_update, ("predicted", "observed"), "LoopConfig.mask_update", "update")
+        require_choice(self.masks, ("predicted", "true"), "--masks", "masks")
+        if self.masks == "true" and self.method != "ours":
+            raise InputError(
+                None,
+                "--masks",
+                "true replaces the motion prior's step masks, which only ours plans with",
+                "use --method ours",
+            )
         require_choice(self.twin_state, ("object", "own"), "--twin-state", "state")
         require_choice(self.region_border, ("nearest", "dilate"), "--region-border", "border")
         # Options that read an executed action's observation before the next action is planned.
@@ -418,6 +433,45 @@ def link_counts(scene, body_index: np.ndarray) -> dict[str, int]:
     return dict(sorted(Counter(x or "" for x in _link_of_body(scene, body_index)).items()))
 
 
+def parts_moving_with(scene, body_index: np.ndarray) -> tuple[np.ndarray, list[frozenset]]:
+    """Per cloud point (its body index, MuJoCo id - 1): its own movable part (MuJoCo body id, -1 for
+    static bodies and background), and every part whose motion moves it (its own and those it is nested
+    in; empty when static)."""
+    model = scene.model
+    chains: dict[int, frozenset] = {}
+    own, out = [], []
+    for b in body_index:
+        body = int(b) + 1
+        body = body if 0 < body < model.nbody else 0
+        if body not in chains:
+            parts, a = set(), body
+            while a > 0:
+                if scene.part_of_body[a] > 0:
+                    parts.add(int(scene.part_of_body[a]))
+                a = int(model.body_parentid[a])
+            chains[body] = frozenset(parts)
+        own.append(int(scene.part_of_body[body]) if body > 0 else -1)
+        out.append(chains[body])
+    return np.asarray(own, np.int64), out
+
+
+def true_step_mask(
+    own: np.ndarray, moves_with: list[frozenset], point: int, allowed: np.ndarray
+) -> np.ndarray:
+    """(N,) bool: what a perfect mask head predicts for an action at cloud point ``point`` (LoopConfig
+    masks "true"): the points that p's part's motion moves (for a static p, the static points, as the
+    training labels have it), among ``allowed`` (N,) bool, and p itself. ``own``, ``moves_with``:
+    :func:`parts_moving_with` of the cloud."""
+    part = int(own[point])
+    if part > 0:
+        mask = np.fromiter((part in c for c in moves_with), bool, len(moves_with))
+    else:
+        mask = np.fromiter((not c for c in moves_with), bool, len(moves_with))
+    mask &= np.asarray(allowed, bool)
+    mask[point] = True
+    return mask
+
+
 def _majority(counts: dict[str, int]) -> str | None:
     """The link of :func:`link_counts` with the most points (the first in sorted order on a tie; None:
     no points, or a static majority)."""
@@ -569,6 +623,25 @@ class ObservedStates:
         if start != len(self.pairs):
             raise RuntimeError(f"{len(self.pairs)} actions executed for {start} planned steps")
         return out
+
+
+class TrueMasks:
+    """``LoopConfig.masks="true"``: the anticipation's feedback hook that replaces each planned action's
+    predicted mask with :func:`true_step_mask`, then hands the action on to ``then`` (the observed-state
+    hook) or, planning on predicted states, moves the true mask by the predicted motion."""
+
+    def __init__(self, prepared: list[Prepared], then=None):
+        self.truth = [parts_moving_with(p.scene, np.asarray(p.cloud.body)) for p in prepared]
+        self.then = then
+
+    def __call__(self, i: int, advance) -> tuple[np.ndarray, np.ndarray, bool | None, np.ndarray]:
+        from mjx_iad.anticipation import move_part
+
+        mask = true_step_mask(*self.truth[i], advance.point, advance.allowed)
+        advance = dataclasses.replace(advance, mask=mask)
+        if self.then is not None:
+            return self.then(i, advance)
+        return (*move_part(advance.transform, advance.xyz, advance.normal, mask, xp=np), None, mask)
 
 
 def _action_record(action, target: str | None, phase: str, step=None) -> dict:
@@ -879,6 +952,8 @@ def evaluate_objects(
         if cfg.state_update == "observed":
             live = [ObservedStates(p, cfg) for p in prepared]
             feedback = lambda i, advance: live[i](advance)  # noqa: E731
+        if cfg.masks == "true":
+            feedback = TrueMasks(prepared, feedback)
         plans = anticipation.anticipate(prior, clouds, [p.seed for p in prepared], feedback=feedback)
         # The batched planning (with the execution, for state_update="observed"), shared out.
         plan_share = (time.perf_counter() - t) / len(prepared)

@@ -278,12 +278,18 @@ def test_ours_loop_with_the_shipped_checkpoint(cabinet_bench, tmp_path):
 
 
 @pytest.mark.parametrize(
-    "state_update, end_rule, mask_update",
-    [("predicted", "token", "predicted"), ("observed", "observed", "observed")],
+    "state_update, end_rule, mask_update, masks",
+    [
+        ("predicted", "token", "predicted", "predicted"),
+        ("observed", "observed", "observed", "predicted"),
+        ("predicted", "token", "predicted", "true"),
+    ],
 )
-def test_ours_wiring_with_a_random_prior(cabinet_bench, tmp_path, state_update, end_rule, mask_update):
+def test_ours_wiring_with_a_random_prior(cabinet_bench, tmp_path, state_update, end_rule, mask_update, masks):
     """The 'ours' path end to end (plan -> execute -> map -> score) with an untrained network: wiring
-    only; the plan made whole before execution (the paper), or action by action on observed states."""
+    only; the plan made whole before execution (the paper), or action by action on observed states;
+    with the prior's masks or the true ones (each predicted part then maps to the part of its first
+    action's point, which its mask holds)."""
     import jax
     import jax.numpy as jnp
 
@@ -310,6 +316,7 @@ def test_ours_wiring_with_a_random_prior(cabinet_bench, tmp_path, state_update, 
         figures=False,
         state_update=state_update,
         mask_update=mask_update,
+        masks=masks,
         anticipation=AnticipationConfig(
             first_points=32,
             later_points=16,
@@ -331,6 +338,10 @@ def test_ours_wiring_with_a_random_prior(cabinet_bench, tmp_path, state_update, 
         assert res["predicted_parts"] and res["scoring_calls"] >= 1
         for part in res["predicted_parts"]:
             assert part["link"] in (None, "link_0", "link_1") and 1 <= part["steps"] <= 3
+            if masks == "true":  # a later step's point is drawn from the part's mask: one part throughout
+                assert len(part["mask_links"]) == 1 and part["link"] == (
+                    next(iter(part["mask_links"])) or None
+                )
         assert len(res["actions"]) == sum(p["steps"] for p in res["predicted_parts"])
     # bench/loop_report.py reads the same run back: its AUROC and coverage are the run's own.
     sys.path.insert(0, str(ROOT / "bench"))
@@ -832,6 +843,7 @@ def test_cli_help_lists_every_flag(capsys):
         "--action-anchor",
         "--state-update",
         "--mask-update",
+        "--masks",
         "--hint-margin",
         "--hint-trust",
         "--hint-trust-fraction",
@@ -1158,3 +1170,64 @@ def test_first_step_names_a_missing_benchmark(tmp_path, capsys):
     assert first_step.main(["assets/checkpoints/motion_prior", "--bench", str(tmp_path / "none")]) == 2
     err = capsys.readouterr().err
     assert "manifest.jsonl not found" in err and "mjx_iad.benchmark build" in err
+
+
+def test_true_step_masks_are_the_parts_that_move_with_p(cabinet_bench):
+    """--masks true: an action's mask is its part's S_0 points (against the link each point's body maps
+    to), a static point's the static points, within the points not yet examined, and p always."""
+    from converters.errors import InputError
+    from mjx_iad import evaluation
+    from mjx_iad.observe.camera import CameraConfig
+
+    cfg = evaluation.LoopConfig(method="ours", masks="true", figures=False)
+    rows = [json.loads(x) for x in (cabinet_bench / "manifest.jsonl").read_text().splitlines()]
+    prep = evaluation.prepare(cabinet_bench, rows[0], cfg, 256, CameraConfig())
+    try:
+        body = np.asarray(prep.cloud.body)
+        links = np.array([x or "" for x in evaluation._link_of_body(prep.scene, body)])
+        own, moves_with = evaluation.parts_moving_with(prep.scene, body)
+        everything = np.ones(len(body), bool)
+        for link in sorted(set(links)):
+            point = int(np.flatnonzero(links == link)[0])
+            np.testing.assert_array_equal(
+                evaluation.true_step_mask(own, moves_with, point, everything), links == link
+            )
+        assert {"", "link_0", "link_1"} <= set(links)
+        allowed = np.random.default_rng(0).random(len(body)) < 0.5
+        point = int(np.flatnonzero((links == "link_0") & ~allowed)[0])
+        mask = evaluation.true_step_mask(own, moves_with, point, allowed)
+        want = (links == "link_0") & allowed
+        want[point] = True
+        np.testing.assert_array_equal(mask, want)
+    finally:
+        prep.scene.close()
+    with pytest.raises(InputError, match="--method ours"):
+        evaluation.LoopConfig(method="random", masks="true")
+
+
+def test_parts_moving_with_includes_the_parts_a_point_is_nested_in():
+    """A knob (its own part) on a door: the door's motion moves the knob's points, not the other way."""
+    from types import SimpleNamespace
+
+    import mujoco
+
+    from mjx_iad import evaluation
+
+    model = mujoco.MjModel.from_xml_string(
+        """<mujoco><worldbody><body name="base"><geom size="0.1"/>
+        <body name="door"><joint type="hinge"/><geom size="0.1"/>
+        <body name="panel"><geom size="0.1"/>
+        <body name="knob"><joint type="slide"/><geom size="0.1"/></body></body></body></body>
+        </worldbody></mujoco>"""
+    )
+    ids = {name: model.body(name).id for name in ("base", "door", "panel", "knob")}
+    part_of_body = np.array([-1, -1, ids["door"], ids["door"], ids["knob"]])
+    scene = SimpleNamespace(model=model, part_of_body=part_of_body)
+    body = np.array([ids[n] - 1 for n in ("base", "door", "panel", "knob", "knob")])
+    own, moves_with = evaluation.parts_moving_with(scene, body)
+    assert own.tolist() == [-1, ids["door"], ids["door"], ids["knob"], ids["knob"]]
+    assert moves_with[0] == frozenset() and moves_with[3] == {ids["door"], ids["knob"]}
+    everything = np.ones(5, bool)
+    assert evaluation.true_step_mask(own, moves_with, 1, everything).tolist() == [0, 1, 1, 1, 1]
+    assert evaluation.true_step_mask(own, moves_with, 4, everything).tolist() == [0, 0, 0, 1, 1]
+    assert evaluation.true_step_mask(own, moves_with, 0, everything).tolist() == [1, 0, 0, 0, 0]
