@@ -752,7 +752,9 @@ def test_observed_state_update_moves_the_mask_by_the_observed_motion(two_link_mo
         xyz, normal = np.asarray(cloud.xyz, np.float32), np.asarray(cloud.normal, np.float32)
         for _ in range(2):
             new_xyz, new_normal, still, kept = live(
-                Advance("forward", i, xyz[i], pull, np.eye(4), xyz, normal, on_drawer)
+                Advance(
+                    "forward", i, xyz[i], pull, np.eye(4), xyz, normal, on_drawer, np.ones(len(xyz), bool)
+                )
             )
             np.testing.assert_array_equal(kept, on_drawer)  # mask_update "predicted": the prior's mask
             action = live.pairs[-1][0]
@@ -799,7 +801,7 @@ def test_observed_mask_update_drops_the_static_points_of_a_spilling_mask(two_lin
         xyz, normal = np.asarray(cloud.xyz, np.float32), np.asarray(cloud.normal, np.float32)
         everything = np.ones(len(xyz), bool)
         new_xyz, _, still, kept = evaluation.ObservedStates(prep, cfg)(
-            Advance("forward", i, xyz[i], pull, np.eye(4), xyz, normal, everything)
+            Advance("forward", i, xyz[i], pull, np.eye(4), xyz, normal, everything, everything)
         )
         assert not still and kept[i]
         assert kept[on_drawer].mean() > 0.9, kept[on_drawer].mean()
@@ -1030,7 +1032,7 @@ def test_observed_states_keep_a_failing_object_to_itself(two_link_model, monkeyp
         mask = np.ones(len(xyz), bool)
         for _ in range(2):
             new_xyz, new_normal, still, kept = live(
-                Advance("forward", 0, xyz[0], np.array([0.0, 0.0, -1.0]), np.eye(4), xyz, normal, mask)
+                Advance("forward", 0, xyz[0], np.array([0.0, 0.0, -1.0]), np.eye(4), xyz, normal, mask, ~mask)
             )
             assert kept is mask
             assert still and new_xyz is xyz and new_normal is normal
