@@ -56,22 +56,22 @@ class ConfigError(TrainingError):
 
 
 ONLINE_SAMPLERS = ("part", "loop")  # TrainConfig.online_sampler
-# TrainConfig's counts that must be >= 1, with the train.py flag that sets each.
+# TrainConfig's counts that must be >= 1, with the train.py flag that sets each (None: no flag does).
 COUNT_FLAGS = (
     ("steps", "--steps"),
     ("states", "--states"),
     ("actions_per_state", "--actions-per-state"),
     ("points", "--points"),
-    ("surface_points", "TrainConfig.surface_points"),
-    ("zbuffer", "TrainConfig.zbuffer"),
+    ("surface_points", None),
+    ("zbuffer", None),
     ("objects", "--num-objects"),
-    ("val_objects", "TrainConfig.val_objects"),
-    ("val_states", "TrainConfig.val_states"),
-    ("val_actions", "TrainConfig.val_actions"),
+    ("val_objects", None),
+    ("val_states", None),
+    ("val_actions", None),
     ("log_every", "--log-every"),
     ("checkpoint_every", "--checkpoint-every"),
     ("validate_every", "--validate-every"),
-    ("keep_checkpoints", "TrainConfig.keep_checkpoints"),
+    ("keep_checkpoints", None),
     ("online_candidates", "--online-candidates"),
 )
 
@@ -166,7 +166,9 @@ class TrainConfig:
         for name, flag in COUNT_FLAGS:
             value = getattr(self, name)
             if not value >= 1:
-                raise ConfigError(f"{flag} must be positive (got {value}; TrainConfig.{name})")
+                if flag:
+                    raise ConfigError(f"{flag} must be positive (got {value}; TrainConfig.{name})")
+                raise ConfigError(f"TrainConfig.{name} must be positive (got {value})")
         for name, flag, low, high, closed in (
             ("static_fraction", "--static-fraction", 0.0, 1.0, False),
             ("joint_fraction", "--joint-fraction", 0.0, 1.0, True),
