@@ -186,6 +186,16 @@ def _parser() -> argparse.ArgumentParser:
         "AnticipationConfig.min_movability)",
     )
     ap.add_argument(
+        "--min-alignment",
+        type=float,
+        default=None,
+        help="candidates whose anticipated displacement of the action point makes more than arccos(COS) "
+        "with the pull direction are dropped before the choice: the cup follows the pull and lets go "
+        "once the gripper is 0.15 m from the point, so a part that moved the point far off the pull "
+        "would have detached it (-1 = off, the paper's loop; in [-1, 1]; default "
+        "AnticipationConfig.min_alignment)",
+    )
+    ap.add_argument(
         "--end-state-rule",
         choices=("token", "hazard", "observed"),
         default=None,
@@ -399,6 +409,7 @@ def main(argv: list[str] | None = None) -> int:
             "later_points",
             "min_confidence",
             "min_movability",
+            "min_alignment",
             "end_state_rule",
             "part_memory",
             "mask_rule",

@@ -76,6 +76,11 @@ class AnticipationConfig:
     directions: int = 128  # N_u, uniform on the sphere
     min_confidence: float = 0.1  # candidates below are dropped
     min_movability: float = 0.02  # ... and those predicted not to move (Omega below; ~2 cm or ~1 degree)
+    # ... and those whose anticipated displacement of p, t_L, points away from the pull u: cos(u, t_L)
+    # below this (-1 = off, the paper). The cup follows u and lets go once the gripper is
+    # SuctionConfig.stretch (0.15 m) from p, so of a 0.18 m pull, a part that moves p at more than ~56
+    # degrees from u detaches the cup before the pull ends: an anticipation that does is implausible
+    min_alignment: float = -1.0
     dbscan_eps: float = 0.3  # in the motion-feature space (two gated unit vectors)
     dbscan_min_samples: int = 10  # at least; see dbscan_min_fraction
     dbscan_min_fraction: float = 0.005  # min_samples = max(dbscan_min_samples, fraction * points clustered)
@@ -143,6 +148,13 @@ class AnticipationConfig:
                 f"{self.min_confidence})",
                 "use lambda_T > 0 (the paper's 0.3), an Omega floor >= 0 and a confidence cut in [0, 1) "
                 "(the paper's 0.1, or 0 to keep every candidate)",
+            )
+        if not -1.0 <= self.min_alignment <= 1.0:
+            raise InputError(
+                None,
+                "AnticipationConfig",
+                f"min_alignment is a cosine, in [-1, 1] (got {self.min_alignment})",
+                "use -1 (off, the paper's loop) or e.g. 0.5 (t_L within 60 degrees of u)",
             )
         if not (self.probe_radius >= 0 and self.max_probes >= 0):
             raise InputError(
@@ -286,10 +298,24 @@ def end_state_reached(end_probabilities, cfg: AnticipationConfig, still: bool | 
     return token or (cfg.end_state_rule == "observed" and bool(still))
 
 
-def passes_filters(confidence: np.ndarray, omega: np.ndarray, cfg: AnticipationConfig) -> np.ndarray:
+def alignment(direction, local_translation, xp=np):
+    """cos of the angle between the pull u (..., 3) (unit) and the anticipated displacement t_L (..., 3)
+    of the action point (one frame, e.g. the camera's) -> (...,); 0 where t_L vanishes (p does not
+    follow the pull at all)."""
+    norm = xp.sqrt(xp.sum(local_translation**2, axis=-1))
+    return xp.sum(direction * local_translation, axis=-1) / xp.maximum(norm, 1e-9)
+
+
+def passes_filters(
+    confidence: np.ndarray, omega: np.ndarray, cfg: AnticipationConfig, cosine: np.ndarray | None = None
+) -> np.ndarray:
     """Bool mask of the candidates that pass the first filtering stage: confidence >= ``min_confidence``
-    and movability Omega >= ``min_movability`` (same shapes as the inputs)."""
-    return (confidence >= cfg.min_confidence) & (omega >= cfg.min_movability)
+    and movability Omega >= ``min_movability`` (same shapes as the inputs), and where ``cosine`` (the
+    :func:`alignment` of each candidate) is given, cos(u, t_L) >= ``min_alignment``."""
+    keep = (confidence >= cfg.min_confidence) & (omega >= cfg.min_movability)
+    if cosine is not None and cfg.min_alignment > -1.0:
+        keep &= cosine >= cfg.min_alignment
+    return keep
 
 
 def softmax_probabilities(omega: np.ndarray, temperature: float) -> np.ndarray:
@@ -324,15 +350,18 @@ def select_action(
     reference: np.ndarray | None,
     cfg: AnticipationConfig,
     rng: np.random.Generator,
+    cosine: np.ndarray | None = None,
 ) -> Selection | None:
     """Two-stage filtering, consistency and the movability softmax over one state's (P, U) candidates.
 
     ``reference`` (6,): the motion feature the next motion must agree with (the previous step's, or its
-    opposite for the reversal phase); None at a part's first step. Returns None when nothing is left.
+    opposite for the reversal phase); None at a part's first step. ``cosine`` (P, U): cos(u, t_L) of
+    the candidates, for ``cfg.min_alignment``. Returns None when nothing is left.
     """
     shape = confidence.shape
     conf, om, feat = confidence.reshape(-1), omega.reshape(-1), features.reshape(-1, features.shape[-1])
-    passed = np.flatnonzero(passes_filters(conf, om, cfg))
+    cos = None if cosine is None else cosine.reshape(-1)
+    passed = np.flatnonzero(passes_filters(conf, om, cfg, cos))
     if len(passed) == 0:
         return None
     labels = dbscan_labels(feat[passed], cfg, rng)
@@ -662,8 +691,15 @@ def _planner(
                 feature = scores["motion_features"][0, sel_dir]
                 kept = clusters = 0
             else:
+                cosine = alignment(scores["directions"][None], scores["local_translation"])  # (P, U)
                 sel = select_action(
-                    scores["confidence"], scores["movability"], scores["motion_features"], reference, cfg, rng
+                    scores["confidence"],
+                    scores["movability"],
+                    scores["motion_features"],
+                    reference,
+                    cfg,
+                    rng,
+                    cosine,
                 )
                 if sel is None:
                     if phase == "forward" and part.steps:

@@ -661,10 +661,15 @@ def _action_record(action, target: str | None, phase: str, step=None) -> dict:
         "measured": action.measured,
     }
     if step is not None:
+        from mjx_iad.anticipation import alignment
+
         rec.update(
             confidence=step.confidence,
             end_probability=step.end_probability,
             movability=step.movability,
+            # the anticipated displacement of p (metres) and its cos to the pull (camera frame)
+            anticipated_displacement=float(np.linalg.norm(step.local_translation)),
+            alignment=float(alignment(step.direction, step.local_translation)),
             candidates_kept=step.candidates_kept,
             clusters=step.clusters,
         )
