@@ -437,6 +437,8 @@ def parts_moving_with(scene, body_index: np.ndarray) -> tuple[np.ndarray, list[f
     """Per cloud point (its body index, MuJoCo id - 1): its own movable part (MuJoCo body id, -1 for
     static bodies and background), and every part whose motion moves it (its own and those it is nested
     in; empty when static)."""
+    from mjx_iad.sim import tree
+
     model = scene.model
     chains: dict[int, frozenset] = {}
     own, out = [], []
@@ -444,12 +446,8 @@ def parts_moving_with(scene, body_index: np.ndarray) -> tuple[np.ndarray, list[f
         body = int(b) + 1
         body = body if 0 < body < model.nbody else 0
         if body not in chains:
-            parts, a = set(), body
-            while a > 0:
-                if scene.part_of_body[a] > 0:
-                    parts.add(int(scene.part_of_body[a]))
-                a = int(model.body_parentid[a])
-            chains[body] = frozenset(parts)
+            parts = (int(scene.part_of_body[a]) for a in tree.ancestors(model, body))
+            chains[body] = frozenset(p for p in parts if p > 0)
         own.append(int(scene.part_of_body[body]) if body > 0 else -1)
         out.append(chains[body])
     return np.asarray(own, np.int64), out

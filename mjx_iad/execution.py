@@ -38,6 +38,7 @@ import numpy as np  # noqa: E402
 
 from mjx_iad.observe.camera import CameraConfig  # noqa: E402
 from mjx_iad.observe.render import VISUAL_GROUP, Frame, RgbdRenderer  # noqa: E402
+from mjx_iad.sim import tree  # noqa: E402
 
 
 @dataclass(frozen=True)
@@ -164,9 +165,7 @@ class Scene:
         # The movable part each body moves with (itself or its nearest ancestor with joints), -1: static.
         self.part_of_body = np.full(m.nbody, -1, np.int64)
         for b in range(1, m.nbody):
-            a = b
-            while a > 0 and m.body_jntnum[a] == 0:
-                a = m.body_parentid[a]
+            a = next((a for a in tree.ancestors(m, b) if m.body_jntnum[a] > 0), 0)
             self.part_of_body[b] = a if a > 0 and a in self.sim.eq_of_body else -1
         self.parts = sorted(self.sim.eq_of_body)  # movable bodies
         self.frame = self.render()

@@ -361,24 +361,34 @@ def has_checkpoint(out) -> bool:
     return bool(ocp.utils.checkpoint_steps(Path(out) / "checkpoints"))
 
 
-def check_init(cfg: TrainConfig, resume: bool = False) -> list[str]:
-    """Before any work (:func:`train` calls it first): raise a :class:`ConfigError` where the bundle
-    ``cfg.init`` cannot start ``cfg``'s network, by the rule :func:`initial_parameters` applies (same
-    parameter shapes; those the bundle lacks only with ``cfg.init_partial``), or cannot be read (the
-    bundle's :class:`InputError`, prefixed with ``--init``). The run's parameter shapes come from
-    ``jax.eval_shape`` of the task's init (traced, not computed). Returns the names that would start
-    fresh: [] without ``cfg.init``, or on a ``resume`` whose run folder holds a checkpoint (the run
-    continues from it and never reads the bundle, which may be gone)."""
+def load_init(cfg: TrainConfig, resume: bool = False):
+    """The bundle ``cfg.init`` as :func:`mjx_iad.model.checkpoint.load` gives it, or None without
+    ``cfg.init`` or on a ``resume`` whose run folder holds a checkpoint (the run continues from it
+    and never reads the bundle, which may be gone). A bundle that cannot be read raises a
+    :class:`ConfigError` prefixed with ``--init`` (the bundle's :class:`InputError` its cause)."""
     if not cfg.init or (resume and has_checkpoint(cfg.out)):
-        return []
+        return None
     from converters.errors import InputError
-    from mjx_iad import tasks
     from mjx_iad.model import checkpoint as model_checkpoint
 
-    try:  # a bad bundle fails before any trace
-        loaded = model_checkpoint.load(cfg.init, task=cfg.task)
+    try:
+        return model_checkpoint.load(cfg.init, task=cfg.task)
     except InputError as e:
         raise ConfigError(f"--init: {e}") from e
+
+
+def check_init(cfg: TrainConfig, resume: bool = False, loaded=None) -> list[str]:
+    """Before any work (:func:`train` calls it first): raise a :class:`ConfigError` where the bundle
+    ``cfg.init`` cannot start ``cfg``'s network, by the rule :func:`initial_parameters` applies (same
+    parameter shapes; those the bundle lacks only with ``cfg.init_partial``), or cannot be read
+    (:func:`load_init`; ``loaded``, its result where the caller already has it). The run's parameter
+    shapes come from ``jax.eval_shape`` of the task's init (traced, not computed). Returns the names
+    that would start fresh: [] where :func:`load_init` reads nothing."""
+    loaded = loaded if loaded is not None else load_init(cfg, resume)
+    if loaded is None:
+        return []
+    from mjx_iad import tasks
+
     task = tasks.get(cfg.task)
     model = task.network(cfg.model)
     shapes = jax.eval_shape(lambda key: task.init(model, key, cfg), jax.random.PRNGKey(cfg.seed))
@@ -390,7 +400,7 @@ def check_init(cfg: TrainConfig, resume: bool = False) -> list[str]:
 
 
 def initial_parameters(
-    state: TrainState, tx: optax.GradientTransformation, cfg: TrainConfig
+    state: TrainState, tx: optax.GradientTransformation, cfg: TrainConfig, loaded=None
 ) -> tuple[TrainState, list[str]]:
     """``state`` with the parameters of the bundle ``cfg.init`` and a fresh optimiser state (fine-tuning).
 
@@ -398,11 +408,10 @@ def initial_parameters(
     :class:`TrainingError` names the bundle and the first differing parameter. With
     ``cfg.init_partial`` the run's parameters that the bundle lacks keep their values in ``state``
     (its fresh initialisation); a shape that differs, or a bundle parameter the run has no place
-    for, is still refused. Returns (state, names of the parameters kept fresh).
+    for, is still refused. ``loaded``: the bundle as :func:`load_init` read it (read here if None).
+    Returns (state, names of the parameters kept fresh).
     """
-    from mjx_iad.model import checkpoint as model_checkpoint
-
-    loaded = model_checkpoint.load(cfg.init, task=cfg.task)
+    loaded = loaded if loaded is not None else load_init(cfg)
     ours = jax.tree_util.tree_flatten_with_path(state.params)[0]
     theirs = dict(jax.tree_util.tree_flatten_with_path(loaded.params)[0])
     fresh = _match_init(ours, theirs, cfg)
@@ -1022,7 +1031,8 @@ def train(cfg: TrainConfig, resume: bool = False, log=print, progress: bool = Tr
             f"engine's actions are {engine.cfg.suction.distance} m long; set HeadConfig.action_distance "
             "to SuctionConfig.distance"
         )
-    check_init(cfg, resume)
+    bundle = load_init(cfg, resume)  # read once: checked here, its parameters used below
+    check_init(cfg, resume, bundle)
     out = Path(cfg.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     save_config(cfg, engine, out)
@@ -1083,7 +1093,7 @@ def train(cfg: TrainConfig, resume: bool = False, log=print, progress: bool = Tr
             "continue that run, or choose another --out"
         )
     if start == 0 and cfg.init is not None:  # a resumed run keeps its checkpoint (the bundle may be gone)
-        state, fresh = initial_parameters(state, tx, cfg)
+        state, fresh = initial_parameters(state, tx, cfg, bundle)
         state = put_global(state, replicated)
         kept = f"; {len(fresh)} it lacks start fresh: {', '.join(fresh)}" if fresh else ""
         log(f"parameters initialised from {cfg.init}{kept}")

@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from scipy.spatial.distance import cosine
 from scipy.spatial.transform import Rotation
 from sklearn.cluster import DBSCAN
 from sklearn.metrics import adjusted_rand_score
@@ -41,6 +42,8 @@ SMALL = AnticipationConfig(first_points=32, later_points=16, directions=24, max_
         {"end_state_rule": "first"},
         {"probe_radius": -0.1},
         {"max_probes": -1},
+        {"min_alignment": -1.5},
+        {"min_alignment": 1.01},
     ],
 )
 def test_config_refuses_bad_values(bad):
@@ -181,6 +184,37 @@ def test_select_action_filters_confidence_outliers_and_direction():
     # Nothing consistent with a perpendicular motion: None (the phase ends).
     assert anticipation.select_action(conf, omega, feats, np.r_[1.0, 0, 0, 0, 0, 1], cfg, rng) is None
     assert anticipation.select_action(np.zeros_like(conf), omega, feats, None, cfg, rng) is None
+
+
+def test_alignment_is_the_cosine_between_pull_and_anticipated_displacement():
+    rng = np.random.default_rng(7)
+    u = rng.normal(size=(30, 3))
+    u /= np.linalg.norm(u, axis=-1, keepdims=True)
+    t = rng.normal(size=(30, 3)) * rng.uniform(0.001, 0.2, size=(30, 1))
+    want = [1.0 - cosine(a, b) for a, b in zip(u, t, strict=True)]  # scipy's cosine distance
+    np.testing.assert_allclose(anticipation.alignment(u, t), want, atol=1e-9)
+    # a vanishing displacement: p does not follow the pull at all
+    assert anticipation.alignment(u[:1], np.zeros((1, 3)))[0] == 0.0
+    # jax.numpy gives the same (the formula takes xp=)
+    np.testing.assert_allclose(
+        anticipation.alignment(jnp.asarray(u), jnp.asarray(t), xp=jnp), want, atol=1e-5
+    )
+
+
+def test_select_action_drops_candidates_anticipated_off_the_pull():
+    rng = np.random.default_rng(8)
+    conf, omega, feats, kind = _grid(rng)
+    cosine_grid = rng.uniform(-1.0, 1.0, size=conf.shape)
+    cfg = AnticipationConfig(min_alignment=0.5)
+    for _ in range(40):
+        sel = anticipation.select_action(conf, omega, feats, None, cfg, rng, cosine_grid)
+        assert cosine_grid[sel.point_slot, sel.direction] >= 0.5
+    # off by default (the paper's loop): the same grid keeps candidates at any angle
+    kept = anticipation.passes_filters(conf, omega, AnticipationConfig(), cosine_grid)
+    assert (kept == anticipation.passes_filters(conf, omega, AnticipationConfig())).all()
+    assert (cosine_grid[kept] < 0.5).any()
+    # nothing within the cone: no action
+    assert anticipation.select_action(conf, omega, feats, None, cfg, rng, np.full(conf.shape, 0.4)) is None
 
 
 def test_softmax_sampling_follows_eq8():

@@ -420,7 +420,7 @@ def test_bundle_round_trip_and_bad_bundle(tmp_path):
         model_checkpoint.load(tmp_path / "nowhere")
 
 
-def test_init_starts_from_a_bundle_with_a_fresh_optimiser_and_refuses_another_network(tmp_path):
+def test_init_starts_from_a_bundle_with_a_fresh_optimiser_and_refuses_another_network(tmp_path, monkeypatch):
     """--init: the run's parameters are the bundle's exactly, Adam's moments start at zero; a bundle of
     another size is refused naming the first parameter that differs."""
     cfg = MotionPriorConfig.small()
@@ -437,6 +437,15 @@ def test_init_starts_from_a_bundle_with_a_fresh_optimiser_and_refuses_another_ne
         not np.array_equal(a, b) for a, b in zip(leaves(fresh.params), leaves(donor.params), strict=True)
     )
     for a, b in zip(leaves(state.params), leaves(donor.params), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    # train() reads the bundle once (load_init), checks it and starts from it without reading it again
+    with_init = dataclasses.replace(tc, init=str(bundle))
+    loaded = training.load_init(with_init)
+    with monkeypatch.context() as patch:
+        patch.setattr(model_checkpoint, "load", lambda *a, **k: pytest.fail("the bundle was read again"))
+        assert training.check_init(with_init, loaded=loaded) == []
+        again, _ = training.initial_parameters(fresh, tx, with_init, loaded)
+    for a, b in zip(leaves(again.params), leaves(state.params), strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     assert jax.tree_util.tree_structure(state.opt_state) == jax.tree_util.tree_structure(fresh.opt_state)
     for a in leaves(state.opt_state):

@@ -47,6 +47,7 @@ from mjx_iad import geometry
 from mjx_iad.observe.camera import CameraConfig
 from mjx_iad.observe.depth import DepthCloudConfig, backproject, estimate_normals
 from mjx_iad.observe.render import Frame
+from mjx_iad.sim import tree
 
 DIS_PRESETS = {
     "ultrafast": cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST,
@@ -913,12 +914,8 @@ def true_motion(
     cam = np.eye(4)
     cam[:3, :3], cam[:3, 3] = frame0.r_wc, frame0.eye
     transform = np.linalg.inv(cam) @ motion_w @ cam
-    subtree = np.zeros(model.nbody + 1, bool)  # slot -1 (background) stays False
-    for b in range(model.nbody):
-        a = b
-        while a > 0 and a != body:
-            a = model.body_parentid[a]
-        subtree[b] = a == body
-    inliers = subtree[frame0.body]
+    carried = np.zeros(model.nbody + 1, bool)  # slot -1 (background) stays False
+    carried[tree.subtree(model, body)] = True
+    inliers = carried[frame0.body]
     moved = bool(np.abs(motion_w - np.eye(4)).max() > 1e-9)
     return ObservedMotion(transform, inliers, int(inliers.sum()), int(inliers.sum()), moved)

@@ -26,6 +26,7 @@ from flax import struct
 from converters.errors import InputError
 from converters.kinematics import quat_from_matrix
 from mjx_iad.observe.surface import sample_surface
+from mjx_iad.sim import tree
 from mjx_iad.sim.template import (
     JOINT_KIND,
     UNLIMITED,
@@ -129,14 +130,6 @@ def _composite_inertia(m: mujoco.MjModel, d: mujoco.MjData, bodies: list[int], f
 
 
 def _parts(m: mujoco.MjModel, d: mujoco.MjData, tcfg: TemplateConfig, where: str) -> list[_Part]:
-    children = {b: [c for c in range(1, m.nbody) if m.body_parentid[c] == b] for b in range(m.nbody)}
-
-    def subtree(b):
-        out = [b]
-        for c in children[b]:
-            out += subtree(c)
-        return out
-
     parts = []
     for b in range(1, m.nbody):
         n = m.body_jntnum[b]
@@ -159,7 +152,7 @@ def _parts(m: mujoco.MjModel, d: mujoco.MjData, tcfg: TemplateConfig, where: str
         pos0 = d.xpos[parent] + pr @ m.body_pos[b]
         quat0 = np.zeros(4)
         mujoco.mju_mulQuat(quat0, d.xquat[parent], m.body_quat[b])
-        sub = subtree(b)
+        sub = tree.subtree(m, b)
         mass, ipos, iquat, inertia = _composite_inertia(m, d, sub, d.xpos[b], d.xmat[b].reshape(3, 3))
         slots, spans = {}, {}
         for j, s in zip(joints, slot_of, strict=True):
