@@ -196,6 +196,14 @@ def _parser() -> argparse.ArgumentParser:
         "AnticipationConfig.min_alignment)",
     )
     ap.add_argument(
+        "--min-success",
+        type=float,
+        default=None,
+        help="candidates whose success probability (that the action moves its point more than 1 cm) "
+        "is below this are dropped before the choice; needs a prior trained with train.py "
+        "--success-head (0 = off, the paper's loop; in [0, 1); default AnticipationConfig.min_success)",
+    )
+    ap.add_argument(
         "--end-state-rule",
         choices=("token", "hazard", "observed"),
         default=None,
@@ -410,6 +418,7 @@ def main(argv: list[str] | None = None) -> int:
             "min_confidence",
             "min_movability",
             "min_alignment",
+            "min_success",
             "end_state_rule",
             "part_memory",
             "mask_rule",

@@ -176,6 +176,14 @@ def build_parser() -> argparse.ArgumentParser:
         "a split bundle, pass --init-partial",
     )
     ap.add_argument(
+        "--success-head",
+        action="store_true",
+        help="motion_prior only: add a success head, concat(F_p, u) -> MLP -> the logit that the "
+        "action moves p more than 1 cm (the engine's success; Where2Act's actionability), trained "
+        "by BCE beside Eq. 6 (mjx_iad.model.heads.SuccessHead); evaluate.py --min-success reads it. "
+        "With --init from a bundle without one, pass --init-partial",
+    )
+    ap.add_argument(
         "--init-partial",
         action="store_true",
         help="with --init: every parameter of this run's network that the bundle lacks (e.g. those "
@@ -251,6 +259,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.mask_head is not None and (args.resume or args.model != "motion_prior"):
         print("train: error: --mask-head is for new motion_prior runs", file=sys.stderr)
         return 2
+    if args.success_head and (args.resume or args.model != "motion_prior"):
+        print("train: error: --success-head is for new motion_prior runs", file=sys.stderr)
+        return 2
     name = args.preset or ("gpu" if jax.default_backend() == "gpu" else "cpu")
     out = args.out or (f"runs/train-{name}" if args.model == "motion_prior" else f"runs/{args.model}-{name}")
     if args.resume:
@@ -322,6 +333,12 @@ def main(argv: list[str] | None = None) -> int:
         model_cfg = overrides.get("model") or cfg.model
         overrides["model"] = dataclasses.replace(
             model_cfg, heads=dataclasses.replace(model_cfg.heads, mask=args.mask_head)
+        )
+
+    if args.success_head:
+        model_cfg = overrides.get("model") or cfg.model
+        overrides["model"] = dataclasses.replace(
+            model_cfg, heads=dataclasses.replace(model_cfg.heads, success=True)
         )
 
     if args.grid_size is not None:

@@ -81,6 +81,9 @@ class AnticipationConfig:
     # SuctionConfig.stretch (0.15 m) from p, so of a 0.18 m pull, a part that moves p at more than ~56
     # degrees from u detaches the cup before the pull ends: an anticipation that does is implausible
     min_alignment: float = -1.0
+    # ... and those whose success probability (the prior's success head, HeadConfig.success: that the
+    # action moves p more than 1 cm) is below this (0 = off, the paper; > 0 needs a prior with the head)
+    min_success: float = 0.0
     dbscan_eps: float = 0.3  # in the motion-feature space (two gated unit vectors)
     dbscan_min_samples: int = 10  # at least; see dbscan_min_fraction
     dbscan_min_fraction: float = 0.005  # min_samples = max(dbscan_min_samples, fraction * points clustered)
@@ -148,6 +151,13 @@ class AnticipationConfig:
                 f"{self.min_confidence})",
                 "use lambda_T > 0 (the paper's 0.3), an Omega floor >= 0 and a confidence cut in [0, 1) "
                 "(the paper's 0.1, or 0 to keep every candidate)",
+            )
+        if not 0.0 <= self.min_success < 1.0:
+            raise InputError(
+                None,
+                "AnticipationConfig",
+                f"min_success is a probability floor in [0, 1) (got {self.min_success})",
+                "use 0 (off, the paper's loop) or e.g. 0.5 with a prior trained with train.py --success-head",
             )
         if not -1.0 <= self.min_alignment <= 1.0:
             raise InputError(
@@ -307,14 +317,21 @@ def alignment(direction, local_translation, xp=np):
 
 
 def passes_filters(
-    confidence: np.ndarray, omega: np.ndarray, cfg: AnticipationConfig, cosine: np.ndarray | None = None
+    confidence: np.ndarray,
+    omega: np.ndarray,
+    cfg: AnticipationConfig,
+    cosine: np.ndarray | None = None,
+    success: np.ndarray | None = None,
 ) -> np.ndarray:
     """Bool mask of the candidates that pass the first filtering stage: confidence >= ``min_confidence``
-    and movability Omega >= ``min_movability`` (same shapes as the inputs), and where ``cosine`` (the
-    :func:`alignment` of each candidate) is given, cos(u, t_L) >= ``min_alignment``."""
+    and movability Omega >= ``min_movability`` (same shapes as the inputs); where ``cosine`` (the
+    :func:`alignment` of each candidate) is given, cos(u, t_L) >= ``min_alignment``; where
+    ``success`` (the success head's probabilities) is given, success >= ``min_success``."""
     keep = (confidence >= cfg.min_confidence) & (omega >= cfg.min_movability)
     if cosine is not None and cfg.min_alignment > -1.0:
         keep &= cosine >= cfg.min_alignment
+    if success is not None and cfg.min_success > 0.0:
+        keep &= success >= cfg.min_success
     return keep
 
 
@@ -351,17 +368,20 @@ def select_action(
     cfg: AnticipationConfig,
     rng: np.random.Generator,
     cosine: np.ndarray | None = None,
+    success: np.ndarray | None = None,
 ) -> Selection | None:
     """Two-stage filtering, consistency and the movability softmax over one state's (P, U) candidates.
 
     ``reference`` (6,): the motion feature the next motion must agree with (the previous step's, or its
     opposite for the reversal phase); None at a part's first step. ``cosine`` (P, U): cos(u, t_L) of
-    the candidates, for ``cfg.min_alignment``. Returns None when nothing is left.
+    the candidates, for ``cfg.min_alignment``; ``success`` (P, U): their success probabilities, for
+    ``cfg.min_success``. Returns None when nothing is left.
     """
     shape = confidence.shape
     conf, om, feat = confidence.reshape(-1), omega.reshape(-1), features.reshape(-1, features.shape[-1])
     cos = None if cosine is None else cosine.reshape(-1)
-    passed = np.flatnonzero(passes_filters(conf, om, cfg, cos))
+    succ = None if success is None else success.reshape(-1)
+    passed = np.flatnonzero(passes_filters(conf, om, cfg, cos, succ))
     if len(passed) == 0:
         return None
     labels = dbscan_labels(feat[passed], cfg, rng)
@@ -460,6 +480,7 @@ class Scores:
     local_translation: jax.Array  # (B, P, U, 3) t_L, metres
     confidence: jax.Array  # (B, P, U)
     end_probability: jax.Array  # (B, P, U) sigmoid of the end-state logit
+    success: jax.Array  # (B, P, U) sigmoid of the success head's logit (1 for a prior without one)
     movability: jax.Array  # (B, P, U) Omega
     motion_features: jax.Array  # (B, P, U, 6) see motion_features()
 
@@ -482,6 +503,17 @@ class Prior:
         engine_config=None,
         path: Path | None = None,
     ):
+        heads_cfg = getattr(getattr(model, "config", None), "heads", None)
+        if cfg.min_success > 0 and not getattr(heads_cfg, "success", False):
+            from converters.errors import InputError
+
+            raise InputError(
+                path,
+                None,
+                f"min_success {cfg.min_success} reads the prior's success head, and this prior has none",
+                "train one with train.py --success-head (e.g. --init BUNDLE --init-partial), or use "
+                "--min-success 0",
+            )
         self.model, self.params, self.num_points, self.cfg = model, params, num_points, cfg
         self.engine_config, self.path = engine_config, path
         self.score = jax.jit(self._score, static_argnums=(5,))
@@ -535,6 +567,11 @@ class Prior:
             local_translation=trans,
             confidence=m.confidence.reshape(b, p, u),
             end_probability=jax.nn.sigmoid(m.end_state_logit).reshape(b, p, u),
+            success=(
+                jnp.ones((b, p, u))
+                if m.success_logit is None
+                else jax.nn.sigmoid(m.success_logit).reshape(b, p, u)
+            ),
             movability=movability(rot, trans, transform, cfg.movability_frame),
             motion_features=motion_features(rot, trans, cfg.rotation_scale, cfg.translation_scale),
         )
@@ -607,6 +644,7 @@ class Step:
     mask: np.ndarray  # (N,) bool predicted points moving with p
     candidates_kept: int = 0
     clusters: int = 0
+    success: float = 1.0  # the success head's probability (1 for a prior without one)
 
 
 @dataclass
@@ -700,6 +738,7 @@ def _planner(
                     cfg,
                     rng,
                     cosine,
+                    scores["success"],
                 )
                 if sel is None:
                     if phase == "forward" and part.steps:
@@ -739,6 +778,7 @@ def _planner(
                 mask.copy(),
                 kept,
                 clusters,
+                float(scores["success"][sel_slot, sel_dir]),
             )
             part.steps.append(step)
             memory.update(mask)
@@ -913,6 +953,7 @@ def _score_batch(
                 "local_translation",
                 "confidence",
                 "end_probability",
+                "success",
                 "movability",
                 "motion_features",
             )

@@ -668,6 +668,7 @@ def _action_record(action, target: str | None, phase: str, step=None) -> dict:
             # the anticipated displacement of p (metres) and its cos to the pull (camera frame)
             anticipated_displacement=float(np.linalg.norm(step.local_translation)),
             alignment=float(alignment(step.direction, step.local_translation)),
+            success_probability=step.success,  # the success head's (1 for a prior without one)
             candidates_kept=step.candidates_kept,
             clusters=step.clusters,
         )

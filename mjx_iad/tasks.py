@@ -33,6 +33,7 @@ class Task:
     generate: Callable  # (engine, key, lib, num_states, actions_per_state, cfg) -> batch (leading axis B)
     loss: Callable  # (model, params, batch, key, cfg, train) -> (scalar loss, metrics dict)
     validation: tuple[str, ...]  # the metrics validation reports (from the eval-mode loss)
+    optional_validation: tuple[str, ...] = ()  # ... and these where the network computes them
     online: bool = False  # online sampling of actions (paper 4.2): the motion prior only
     actions: bool = True  # trains on action-motion pairs (False: on frames; "pairs" then counts frames)
 
@@ -127,6 +128,7 @@ def _tasks() -> dict[str, Task]:
             _engine_batch,
             _motion_prior_loss,
             ("transform_mse", "mask_iou", "end_state_accuracy", "confidence", "contact_error_m"),
+            optional_validation=("success_accuracy", "success_rate"),  # HeadConfig.success
             online=True,
         ),
         Task(

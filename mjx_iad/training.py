@@ -622,7 +622,9 @@ def make_eval_step(model, cfg: TrainConfig) -> Callable:
     frame), mask_iou (predicted mask: logit > 0), end_state_accuracy, confidence; and
     contact_error_m, the distance between the predicted and true positions of p after the motion,
     which by Eq. 3 (T p = p + t_L) is the loss's local-translation error. All are means over valid
-    actions (static-point actions included).
+    actions (static-point actions included). A prior with a success head also reports
+    success_accuracy (its logit > 0 against the engine's success) and success_rate (the share of
+    actions that moved p: the accuracy of always guessing "moves").
     """
     from mjx_iad import tasks
 
@@ -630,7 +632,7 @@ def make_eval_step(model, cfg: TrainConfig) -> Callable:
 
     def eval_step(params, batch):
         _, metrics = task.loss(model, params, batch, jax.random.PRNGKey(0), cfg, False)
-        return {k: metrics[k] for k in task.validation}
+        return {k: metrics[k] for k in task.validation + task.optional_validation if k in metrics}
 
     return eval_step
 

@@ -44,6 +44,8 @@ SMALL = AnticipationConfig(first_points=32, later_points=16, directions=24, max_
         {"max_probes": -1},
         {"min_alignment": -1.5},
         {"min_alignment": 1.01},
+        {"min_success": -0.1},
+        {"min_success": 1.0},
     ],
 )
 def test_config_refuses_bad_values(bad):
@@ -215,6 +217,19 @@ def test_select_action_drops_candidates_anticipated_off_the_pull():
     assert (cosine_grid[kept] < 0.5).any()
     # nothing within the cone: no action
     assert anticipation.select_action(conf, omega, feats, None, cfg, rng, np.full(conf.shape, 0.4)) is None
+
+
+def test_select_action_drops_candidates_the_success_head_holds_unlikely():
+    rng = np.random.default_rng(9)
+    conf, omega, feats, kind = _grid(rng)
+    success = rng.uniform(0.0, 1.0, size=conf.shape)
+    cfg = AnticipationConfig(min_success=0.6)
+    for _ in range(40):
+        sel = anticipation.select_action(conf, omega, feats, None, cfg, rng, None, success)
+        assert success[sel.point_slot, sel.direction] >= 0.6
+    off = anticipation.passes_filters(conf, omega, AnticipationConfig(), None, success)
+    assert (off == anticipation.passes_filters(conf, omega, AnticipationConfig())).all()
+    assert anticipation.select_action(conf, omega, feats, None, cfg, rng, None, success * 0.5) is None
 
 
 def test_softmax_sampling_follows_eq8():
@@ -389,6 +404,7 @@ def test_score_draws_candidates_in_the_region_and_matches_the_model(random_prior
         s.transform, np.asarray(m.transform).reshape(*shape, 4, 4), rtol=1e-4, atol=1e-4
     )
     np.testing.assert_allclose(s.confidence, np.asarray(m.confidence).reshape(shape), atol=1e-6)
+    assert (np.asarray(s.success) == 1.0).all()  # a prior without a success head: every candidate passes
     rot, t = np.asarray(s.rotation), np.asarray(s.local_translation)
     np.testing.assert_allclose(
         s.movability, np.sqrt(((np.eye(3) - rot) ** 2).sum((-1, -2)) + (t**2).sum(-1)), rtol=1e-4, atol=1e-6
@@ -397,6 +413,13 @@ def test_score_draws_candidates_in_the_region_and_matches_the_model(random_prior
     one, *_ = _score(prior, [clouds[0], clouds[0]], region[[0, 0]], [-1, -1], SMALL.later_points, [0, 0])
     np.testing.assert_array_equal(np.asarray(one.cloud_index)[0], cand[0])
     np.testing.assert_allclose(np.asarray(one.transform)[0], np.asarray(s.transform)[0], rtol=1e-4, atol=1e-4)
+
+
+def test_a_success_floor_is_refused_for_a_prior_without_the_head(random_prior):
+    with pytest.raises(InputError, match="success head"):
+        anticipation.Prior(
+            random_prior.model, random_prior.params, N, dataclasses.replace(SMALL, min_success=0.5)
+        )
 
 
 def test_advance_moves_the_predicted_mask(random_prior):

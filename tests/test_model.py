@@ -791,6 +791,32 @@ def test_relational_mask_head_against_numpy_and_its_zero_start_equals_the_split_
     np.testing.assert_allclose(reverse, want, rtol=1e-4, atol=1e-4)
 
 
+def test_success_head_is_an_mlp_of_the_held_feature_and_the_direction(inputs, encoded):
+    """HeadConfig.success: the logit is Dense(GELU(Dense(concat(F_p, u)))) (numpy), near 0 (p = 0.5) at
+    the start, and a prior without the head gives no logit."""
+    cfg = dataclasses.replace(CONFIG, heads=dataclasses.replace(CONFIG.heads, success=True))
+    model = MotionPrior(cfg)
+    i = inputs
+    params = model.init(jax.random.PRNGKey(3), i.xyz, i.features, i.cloud_index, i.position, i.direction)
+    motion = model.apply(params, encoded, i.cloud_index, i.position, i.direction, method=MotionPrior.motion)
+    head = jax.tree_util.tree_map(np.asarray, params["params"]["success_head"])
+    held = np.take_along_axis(np.asarray(encoded), np.asarray(i.cloud_index)[..., None], axis=1)
+    x = np.concatenate([held, np.asarray(i.direction)], axis=-1)
+    h = gelu_tanh(x @ head["dense0"]["kernel"] + head["dense0"]["bias"])
+    want = (h @ head["out"]["kernel"] + head["out"]["bias"])[..., 0]
+    np.testing.assert_allclose(np.asarray(motion.success_logit), want, atol=1e-4)
+    assert np.abs(want).max() < 0.5
+    plain = MotionPrior(CONFIG).apply(
+        {"params": {k: v for k, v in params["params"].items() if k != "success_head"}},
+        encoded,
+        i.cloud_index,
+        i.position,
+        i.direction,
+        method=MotionPrior.motion,
+    )
+    assert plain.success_logit is None
+
+
 def test_motion_and_mask_run_on_any_number_of_actions(params, inputs, encoded, run_heads, prediction):
     """The AD loop scores many (p, u) per state with one F: K differs from training's, results agree."""
     index = jnp.tile(inputs.cloud_index, (1, 3))  # K = 12
@@ -804,8 +830,8 @@ def test_motion_and_mask_run_on_any_number_of_actions(params, inputs, encoded, r
 # ---------------------------------------------------------------- loss, gradients
 
 
-@pytest.mark.parametrize("moving_weight", [1.0, 4.0])
-def test_loss_matches_a_numpy_scipy_reimplementation_of_eq6(targets, inputs, moving_weight):
+@pytest.mark.parametrize("moving_weight, success_head", [(1.0, False), (4.0, False), (4.0, True)])
+def test_loss_matches_a_numpy_scipy_reimplementation_of_eq6(targets, inputs, moving_weight, success_head):
     rng = np.random.default_rng(12)
     rot6 = rng.normal(size=(B, K, 6))
     rot = np.asarray(rotation_from_6d(jnp.asarray(rot6)), np.float64)
@@ -819,9 +845,12 @@ def test_loss_matches_a_numpy_scipy_reimplementation_of_eq6(targets, inputs, mov
         confidence_logit=jnp.asarray(rng.normal(size=(B, K)), jnp.float32),
         end_state_logit=jnp.asarray(rng.normal(size=(B, K)), jnp.float32),
         mask_logits=jnp.asarray(rng.normal(size=(B, K, N)) * 3, jnp.float32),
+        success_logit=jnp.asarray(rng.normal(size=(B, K)) * 2, jnp.float32) if success_head else None,
     )
     valid = np.array([[True, False, True, True], [True, True, False, True]])
-    cfg = LossConfig(lambda_M=1.3, lambda_L2=4.0, lambda_e=0.7, lambda_c=0.4, moving_weight=moving_weight)
+    cfg = LossConfig(
+        lambda_M=1.3, lambda_L2=4.0, lambda_e=0.7, lambda_c=0.4, moving_weight=moving_weight, lambda_s=0.6
+    )
     loss, metrics = motion_prior_loss(pred, targets, jnp.asarray(valid), cfg)
 
     t = jax.tree_util.tree_map(np.asarray, vars(targets))
@@ -845,6 +874,15 @@ def test_loss_matches_a_numpy_scipy_reimplementation_of_eq6(targets, inputs, mov
         + c * (cfg.lambda_M * w * (geo + cfg.lambda_L2 * l2) + cfg.lambda_e * end)
         - cfg.lambda_c * np.log(c)
     )
+    if success_head:  # the success head's BCE against the engine's success, weighted lambda_s
+        per_action = per_action + cfg.lambda_s * bce(np.asarray(pred.success_logit), t["success"])
+        guess = np.asarray(pred.success_logit) > 0
+        np.testing.assert_allclose(
+            float(metrics["success_accuracy"]), (guess == t["success"])[valid].mean(), rtol=1e-6
+        )
+        np.testing.assert_allclose(float(metrics["success_rate"]), t["success"][valid].mean(), rtol=1e-6)
+    else:
+        assert "success_accuracy" not in metrics
     np.testing.assert_allclose(float(loss), per_action[valid].mean(), rtol=1e-4)
     np.testing.assert_allclose(float(metrics["geodesic"]), geo[valid].mean(), rtol=1e-4)
     mse = ((np.asarray(pred.transform) - t["motion"]) ** 2).mean(axis=(-2, -1))

@@ -608,6 +608,44 @@ def test_mask_head_and_init_partial_flags_reach_the_config_and_bad_uses_are_refu
         assert message in capsys.readouterr().err and not Path(fresh).exists(), argv
 
 
+def test_success_head_flag_reaches_the_network_and_starts_fresh_from_a_bundle_without_one(
+    tmp_path, monkeypatch, capsys
+):
+    """--success-head adds the head to the run's network; from a bundle without one, --init-partial
+    starts exactly the head's parameters fresh (check_init names them); refused on --resume and for
+    another --model."""
+    import train as train_cli
+
+    seen = {}
+
+    def fake_train(cfg, resume=False, progress=True):  # stands in for the run: only the config matters
+        seen["cfg"] = cfg
+        raise training.TrainingError("stopped by the test")
+
+    monkeypatch.setattr(training, "train", fake_train)
+    cfg = MotionPriorConfig.tiny()
+    plain = model_checkpoint.export(
+        training.init_state(
+            MotionPrior(cfg), optax.sgd(0.1), training.TrainConfig(model=cfg, points=128)
+        ).params,
+        cfg,
+        EngineConfig(),
+        tmp_path / "plain",
+    )
+    out = str(tmp_path / "run")
+    argv = ["--success-head", "--init", str(plain), "--init-partial", "--preset", "cpu", "--out", out]
+    assert train_cli.main(argv) == 1
+    run = seen["cfg"]
+    assert run.model.heads.success and run.model.backbone == cfg.backbone
+    fresh = training.check_init(run)
+    assert fresh and all("success_head" in name for name in fresh)
+    assert len(fresh) == 4  # dense0 and out, kernel and bias
+    capsys.readouterr()
+    for extra in (["--resume"], ["--model", "where2act"]):
+        assert train_cli.main(["--success-head", *extra, "--out", out]) == 2
+        assert "--success-head is for new motion_prior runs" in capsys.readouterr().err
+
+
 def test_moving_weight_flag_reaches_the_loss_and_bad_uses_are_refused(tmp_path, monkeypatch):
     import train as train_cli
 

@@ -172,6 +172,11 @@ class HeadConfig:
     action_distance: float = (
         0.18  # metres: the action's length d the joint head moves p by (SuctionConfig.distance)
     )
+    # A success head (heads.SuccessHead): concat(F_p, u) -> MLP -> the logit that the action moves p
+    # (the engine's success: more than 1 cm), Where2Act's actionability beside the motion. Off in
+    # the paper's prior; the AD loop can drop candidates it holds unlikely (AnticipationConfig.min_success).
+    success: bool = False
+    success_hidden: tuple[int, ...] = (64,)
 
     def __post_init__(self):
         if self.motion not in MOTION_HEADS:
@@ -186,7 +191,9 @@ class HeadConfig:
                 f"{self.action_distance} is not positive",
                 "give the action's length in metres",
             )
-        if not self.mask_hidden or any(h < 1 for h in self.mask_hidden + self.motion_hidden):
+        if not self.mask_hidden or any(
+            h < 1 for h in self.mask_hidden + self.motion_hidden + self.success_hidden
+        ):
             _fail(
                 "HeadConfig.mask_hidden",
                 "needs at least one positive layer size (the split layer)",

@@ -21,6 +21,8 @@
   displacement along it as an output. Nothing constrains the motion to one degree of freedom
   (unlike the joint head, whose turn hypothesis collapsed in training; docs/evaluation.md, fifth
   session).
+- Success head (``HeadConfig.success``, off in the paper's prior): ``concat(F_p, u) -> MLP -> 1 logit``
+  that the action moves p more than 1 cm (the engine's success; Where2Act's actionability).
 - Segmentation head: ``concat(F_i, F_p) -> MLP -> logit_i``: the points moving with p. Its first Dense
   layer is split, ``concat(F_i, F_p) W = F_i W_a + F_p W_b``, so ``F W_a`` runs once per state and
   ``F_p W_b`` once per action; only the layers after the first run per (action, point).
@@ -221,6 +223,23 @@ def _any_perpendicular(a: jax.Array, xp) -> jax.Array:
     helper = xp.where(xp.abs(a[..., :1]) < 0.9, xp.asarray([1.0, 0.0, 0.0]), xp.asarray([0.0, 1.0, 0.0]))
     v = xp.cross(a, helper)
     return v / xp.sqrt(xp.sum(v * v, axis=-1, keepdims=True) + 1e-12)
+
+
+class SuccessHead(nn.Module):
+    """``(F_p (B, K, d), u (B, K, 3)) -> (B, K)`` float32 logit that the action moves p (the engine's
+    success: p moved more than 1 cm). Before training it says 0.5 everywhere."""
+
+    hidden: tuple[int, ...] = (64,)
+    dtype: str = "float32"
+
+    @nn.compact
+    def __call__(self, feature: jax.Array, direction: jax.Array) -> jax.Array:
+        dtype = compute_dtype(self.dtype)
+        h = jnp.concatenate([feature, direction.astype(feature.dtype)], axis=-1).astype(dtype)
+        for i, width in enumerate(self.hidden):
+            h = nn.gelu(nn.Dense(width, dtype=dtype, name=f"dense{i}")(h))
+        out = nn.Dense(1, dtype=dtype, kernel_init=nn.initializers.normal(1e-2), name="out")(h)
+        return out[..., 0].astype(jnp.float32)
 
 
 GEOMETRY_SCALE = 0.3  # metres: the relational mask head reads offsets from p in units of a large part

@@ -64,6 +64,7 @@ class LossConfig:
     lambda_e: float = 1.0  # end-state BCE
     lambda_c: float = 0.5  # confidence regulariser -lambda_c log c
     moving_weight: float = 1.0  # w: weight of the motion term of actions that moved p (module doc)
+    lambda_s: float = 1.0  # the success head's BCE (nats), where the prior has one (HeadConfig.success)
     # "weighted": Eq. 6 as written, c_a multiplies the motion term; "detached": the motion term
     # enters at full weight and c_a is fitted to it through a stopped gradient (module doc)
     confidence: str = "weighted"
@@ -151,7 +152,8 @@ def motion_prior_loss(prediction, targets, valid: jax.Array, cfg: LossConfig = L
     ``prediction``: a :class:`mjx_iad.model.motion_prior.Prediction` (B, K actions). ``targets``: any
     object with the engine's ``Interaction`` label fields ``local_rotation`` (B, K, 3, 3),
     ``local_translation`` (B, K, 3), ``motion`` (B, K, 4, 4), ``mask`` (B, K, N) bool,
-    ``end_state`` (B, K) bool and, where ``cfg.moving_weight`` != 1, ``success`` (B, K) bool (p moved).
+    ``end_state`` (B, K) bool and, where ``cfg.moving_weight`` != 1 or the prior has a success head,
+    ``success`` (B, K) bool (p moved).
     ``valid`` (B, K) bool: actions that count.
     """
     weight = valid.astype(jnp.float32)
@@ -179,6 +181,10 @@ def motion_prior_loss(prediction, targets, valid: jax.Array, cfg: LossConfig = L
         per_action = mask_bce + confidence * motion_loss - cfg.lambda_c * log_confidence
     if type_bce is not None:
         per_action = per_action + type_bce
+    success_logit = getattr(prediction, "success_logit", None)
+    if success_logit is not None:  # the success head: BCE against the engine's success (p moved > 1 cm)
+        success_bce = optax.sigmoid_binary_cross_entropy(success_logit, targets.success.astype(jnp.float32))
+        per_action = per_action + cfg.lambda_s * success_bce
     loss = mean(per_action)
 
     predicted = prediction.mask_logits > 0
@@ -204,4 +210,9 @@ def motion_prior_loss(prediction, targets, valid: jax.Array, cfg: LossConfig = L
     }
     if type_bce is not None:
         metrics["joint_type_bce"] = mean(type_bce)  # the joint head's turn-or-slide BCE (nats)
+    if success_logit is not None:
+        metrics["success_bce"] = mean(success_bce)
+        correct = (success_logit > 0) == targets.success.astype(bool)
+        metrics["success_accuracy"] = mean(correct.astype(jnp.float32))
+        metrics["success_rate"] = mean(targets.success.astype(jnp.float32))  # the always-moves guess's
     return loss, metrics

@@ -43,6 +43,7 @@ class Motion:
     hypothesis_rotation: jax.Array = None  # (B, K, 2, 3, 3)
     hypothesis_translation: jax.Array = None  # (B, K, 2, 3)
     hypothesis_logit: jax.Array = None  # (B, K, 2)
+    success_logit: jax.Array = None  # (B, K) that the action moves p (HeadConfig.success; else None)
 
 
 @struct.dataclass
@@ -72,6 +73,8 @@ class MotionPrior(nn.Module):
         self.mask_head = heads.MaskHead(
             cfg.heads.mask_hidden, cfg.backbone.dtype, cfg.heads.mask == "relational"
         )
+        if cfg.heads.success:
+            self.success_head = heads.SuccessHead(cfg.heads.success_hidden, cfg.backbone.dtype)
 
     def encode(self, xyz: jax.Array, features: jax.Array, train: bool = False) -> jax.Array:
         """(B, N, 3) camera-frame points, (B, N, 6) RGB + normal -> F (B, N, d) float32."""
@@ -81,8 +84,10 @@ class MotionPrior(nn.Module):
         self, features: jax.Array, cloud_index: jax.Array, position: jax.Array, direction: jax.Array
     ) -> Motion:
         """F (B, N, d), cloud_index (B, K) int32 (the cloud point at p), p (B, K, 3), u (B, K, 3) -> Motion."""
+        held = gather_points(features, cloud_index)  # (B, K, d) F_p
         # (B, K, 11 | 10) raw outputs, or the projected head's (R, t_L, confidence logit, end-state logit)
-        out = self.motion_head(gather_points(features, cloud_index), direction)
+        out = self.motion_head(held, direction)
+        success_logit = self.success_head(held, direction) if self.config.heads.success else None
         hypothesis_rotation = hypothesis_translation = hypothesis_logit = None  # the motion itself
         if self.config.heads.motion == "projected":
             rotation, translation, confidence_logit, end_state_logit = out
@@ -116,6 +121,7 @@ class MotionPrior(nn.Module):
             hypothesis_rotation=hypothesis_rotation,
             hypothesis_translation=hypothesis_translation,
             hypothesis_logit=hypothesis_logit,
+            success_logit=success_logit,
         )
 
     def mask(self, features: jax.Array, cloud_index: jax.Array, xyz: jax.Array | None = None) -> jax.Array:
