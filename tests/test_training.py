@@ -214,13 +214,7 @@ def test_roll_turns_cloud_actions_and_labels_alike(cabinet_batch):
 def test_mix_fraction_flag_and_refusals(tmp_path, monkeypatch):
     import train as train_cli
 
-    seen = {}
-
-    def fake_train(cfg, resume=False, progress=True):
-        seen["cfg"] = cfg
-        raise training.TrainingError("stopped by the test")
-
-    monkeypatch.setattr(training, "train", fake_train)
+    seen = _stop_train(monkeypatch)
     assert train_cli.main(["--mix-fraction", "0.5", "--preset", "cpu", "--out", str(tmp_path / "a")]) == 1
     assert seen["cfg"].augment.mix_fraction == 0.5
     assert training.TrainConfig.from_dict(seen["cfg"].to_dict()).augment.mix_fraction == 0.5
@@ -247,13 +241,7 @@ def test_grid_size_flag_changes_only_the_grid_of_the_network(tmp_path, monkeypat
     import train as train_cli
     from mjx_iad.model import checkpoint
 
-    seen = {}
-
-    def fake_train(cfg, resume=False, progress=True):
-        seen["cfg"] = cfg
-        raise training.TrainingError("stopped by the test")
-
-    monkeypatch.setattr(training, "train", fake_train)
+    seen = _stop_train(monkeypatch)
     bundle = "assets/checkpoints/motion_prior"
     args = ["--grid-size", "0.025", "--init", bundle, "--points", "2048", "--out", str(tmp_path / "a")]
     assert train_cli.main(args) == 1
@@ -540,6 +528,26 @@ def test_motion_head_flag_and_a_joint_head_that_does_not_match_the_engine(tmp_pa
     assert not (tmp_path / "run" / "checkpoints").exists()
 
 
+def _stop_train(monkeypatch) -> dict:
+    """Replace training.train by a stand-in that records its config (seen["cfg"]) and stops."""
+    seen = {}
+
+    def fake_train(cfg, resume=False, progress=True):  # stands in for the run: only the config matters
+        seen["cfg"] = cfg
+        raise training.TrainingError("stopped by the test")
+
+    monkeypatch.setattr(training, "train", fake_train)
+    return seen
+
+
+def _fresh_bundle(cfg, path):
+    """A bundle of the freshly initialised network ``cfg`` at ``path``."""
+    params = training.init_state(
+        MotionPrior(cfg), optax.sgd(0.1), training.TrainConfig(model=cfg, points=128)
+    ).params
+    return model_checkpoint.export(params, cfg, EngineConfig(), path)
+
+
 def test_mask_head_and_init_partial_flags_reach_the_config_and_bad_uses_are_refused(
     tmp_path, monkeypatch, capsys
 ):
@@ -548,22 +556,9 @@ def test_mask_head_and_init_partial_flags_reach_the_config_and_bad_uses_are_refu
     mask head differs without --init-partial, and a relational bundle into a split network."""
     import train as train_cli
 
-    seen = {}
-
-    def fake_train(cfg, resume=False, progress=True):  # stands in for the run: only the config matters
-        seen["cfg"] = cfg
-        raise training.TrainingError("stopped by the test")
-
-    monkeypatch.setattr(training, "train", fake_train)
+    seen = _stop_train(monkeypatch)
     cfg = MotionPriorConfig.tiny()
-    split = model_checkpoint.export(
-        training.init_state(
-            MotionPrior(cfg), optax.sgd(0.1), training.TrainConfig(model=cfg, points=128)
-        ).params,
-        cfg,
-        EngineConfig(),
-        tmp_path / "split",
-    )
+    split = _fresh_bundle(cfg, tmp_path / "split")
     relational_cfg = dataclasses.replace(cfg, heads=dataclasses.replace(cfg.heads, mask="relational"))
     relational = model_checkpoint.export(
         training.init_state(
@@ -616,22 +611,9 @@ def test_success_head_flag_reaches_the_network_and_starts_fresh_from_a_bundle_wi
     another --model."""
     import train as train_cli
 
-    seen = {}
-
-    def fake_train(cfg, resume=False, progress=True):  # stands in for the run: only the config matters
-        seen["cfg"] = cfg
-        raise training.TrainingError("stopped by the test")
-
-    monkeypatch.setattr(training, "train", fake_train)
+    seen = _stop_train(monkeypatch)
     cfg = MotionPriorConfig.tiny()
-    plain = model_checkpoint.export(
-        training.init_state(
-            MotionPrior(cfg), optax.sgd(0.1), training.TrainConfig(model=cfg, points=128)
-        ).params,
-        cfg,
-        EngineConfig(),
-        tmp_path / "plain",
-    )
+    plain = _fresh_bundle(cfg, tmp_path / "plain")
     out = str(tmp_path / "run")
     argv = ["--success-head", "--init", str(plain), "--init-partial", "--preset", "cpu", "--out", out]
     assert train_cli.main(argv) == 1
@@ -649,13 +631,7 @@ def test_success_head_flag_reaches_the_network_and_starts_fresh_from_a_bundle_wi
 def test_moving_weight_flag_reaches_the_loss_and_bad_uses_are_refused(tmp_path, monkeypatch):
     import train as train_cli
 
-    seen = {}
-
-    def fake_train(cfg, resume=False, progress=True):  # stands in for the run: only the config matters
-        seen["cfg"] = cfg
-        raise training.TrainingError("stopped by the test")
-
-    monkeypatch.setattr(training, "train", fake_train)
+    seen = _stop_train(monkeypatch)
     assert train_cli.main(["--moving-weight", "4", "--preset", "cpu", "--out", str(tmp_path / "a")]) == 1
     assert (
         seen["cfg"].loss.moving_weight == 4.0
@@ -756,13 +732,7 @@ def test_online_sampler_flags_reach_the_config_and_bad_uses_are_refused(tmp_path
 
     import train as train_cli
 
-    seen = {}
-
-    def fake_train(cfg, resume=False, progress=True):
-        seen["cfg"] = cfg
-        raise training.TrainingError("stopped by the test")
-
-    monkeypatch.setattr(training, "train", fake_train)
+    seen = _stop_train(monkeypatch)
     argv = ["--online-sampler", "loop", "--online-candidates", "256", "--preset", "cpu"]
     assert train_cli.main([*argv, "--out", str(tmp_path / "a")]) == 1
     cfg = training.TrainConfig.from_dict(seen["cfg"].to_dict())

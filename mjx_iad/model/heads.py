@@ -99,6 +99,15 @@ def local_motion(transform: jax.Array, position: jax.Array, xp=jnp) -> tuple[jax
     return rotation, t - position + xp.einsum("...ij,...j->...i", rotation, position)
 
 
+def _action_mlp(feature: jax.Array, direction: jax.Array, hidden: tuple[int, ...], dtype) -> jax.Array:
+    """concat(F_p, u) through GELU layers ``dense0``, ``dense1``, ... of the calling head (called inside
+    its ``nn.compact`` method, so the layers are its own): (B, K, d), (B, K, 3) -> (B, K, hidden[-1])."""
+    h = jnp.concatenate([feature, direction.astype(feature.dtype)], axis=-1).astype(dtype)
+    for i, width in enumerate(hidden):
+        h = nn.gelu(nn.Dense(width, dtype=dtype, name=f"dense{i}")(h))
+    return h
+
+
 class MotionHead(nn.Module):
     """``(F_p (B, K, d), u (B, K, 3)) -> (B, K, 11)`` raw outputs, or with ``joint`` ``(B, K, 10)`` raw
     joint outputs (:func:`joint_motion` reads them).
@@ -116,9 +125,7 @@ class MotionHead(nn.Module):
     @nn.compact
     def __call__(self, feature: jax.Array, direction: jax.Array) -> jax.Array:
         dtype = compute_dtype(self.dtype)
-        h = jnp.concatenate([feature, direction.astype(feature.dtype)], axis=-1).astype(dtype)
-        for i, width in enumerate(self.hidden):
-            h = nn.gelu(nn.Dense(width, dtype=dtype, name=f"dense{i}")(h))
+        h = _action_mlp(feature, direction, self.hidden, dtype)
         if self.joint:  # axis, lever, turn logit, fraction logit (sigmoid 1/3), confidence, end state
             bias = jnp.array([0.0, 1.0, 0.0, 0.2, 0.0, 0.0, 0.0, -0.69, self.confidence_init, 0.0])
         else:  # 6D rotation of I, t_L, confidence, end state
@@ -235,9 +242,7 @@ class SuccessHead(nn.Module):
     @nn.compact
     def __call__(self, feature: jax.Array, direction: jax.Array) -> jax.Array:
         dtype = compute_dtype(self.dtype)
-        h = jnp.concatenate([feature, direction.astype(feature.dtype)], axis=-1).astype(dtype)
-        for i, width in enumerate(self.hidden):
-            h = nn.gelu(nn.Dense(width, dtype=dtype, name=f"dense{i}")(h))
+        h = _action_mlp(feature, direction, self.hidden, dtype)
         out = nn.Dense(1, dtype=dtype, kernel_init=nn.initializers.normal(1e-2), name="out")(h)
         return out[..., 0].astype(jnp.float32)
 
