@@ -68,6 +68,7 @@ from converters.kinematics import is_helper
 from converters.urdf import Robot, parse_urdf
 from mjx_iad import anomalies as A
 from mjx_iad.objects.registry import TEST_CATEGORIES, TRAIN_CATEGORIES, generate
+from mjx_iad.workers import init_worker
 
 SPLITS = ("train", "test_seen", "test_unseen")
 SPLIT_OFFSET = {"train": 0, "test_seen": 100_000, "test_unseen": 200_000}
@@ -337,8 +338,8 @@ def _run_pool(fn, items: list, workers: int, root: Path | None = None) -> list:
         ctx = contextlib.chdir(root) if root is not None else contextlib.nullcontext()
         with ctx:
             return [fn(x) for x in items]
-    init, initargs = (_chdir, (str(root),)) if root is not None else (None, ())
-    with ProcessPoolExecutor(max_workers=workers, initializer=init, initargs=initargs) as ex:
+    calls = ((_chdir, (str(root),)),) if root is not None else ()
+    with ProcessPoolExecutor(max_workers=workers, initializer=init_worker, initargs=calls) as ex:
         return list(ex.map(fn, items, chunksize=max(1, min(8, len(items) // (4 * workers)))))
 
 

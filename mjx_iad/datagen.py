@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from mjx_iad.objects.registry import GENERATORS, TRAIN_CATEGORIES
+from mjx_iad.workers import exit_with_parent
 
 
 def _make_object(job: tuple[str, int, str]) -> str:
@@ -42,7 +43,7 @@ def procedural_objects(
     workers = workers or max(1, min(len(jobs), (os.cpu_count() or 2) - 1))
     if workers == 1:
         return [_make_object(j) for j in jobs]
-    with ProcessPoolExecutor(workers) as pool:
+    with ProcessPoolExecutor(workers, initializer=exit_with_parent) as pool:
         return list(pool.map(_make_object, jobs))
 
 

@@ -1103,7 +1103,10 @@ def compilation_cache_dir() -> Path:
 def _init_worker(
     bench: str, cfg_json: str, checkpoint: str | None, out: str, threads: int | None, nets_json: str = "{}"
 ) -> None:
-    if threads:
+    if threads:  # a pool's worker (the single-process path passes None): it exits with evaluate.py
+        from mjx_iad.workers import exit_with_parent
+
+        exit_with_parent()
         os.environ["XLA_FLAGS"] = (
             os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false "
             "intra_op_parallelism_threads=1"
