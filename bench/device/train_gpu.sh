@@ -4,6 +4,8 @@
 # backbone's gradient variants (bench/backbone_step.py, about a minute) and takes that from the budget.
 # On a cold H100 the gpu preset's set-up (330 training + 100 validation objects, compiles, the first
 # validation pass) took 238 s before its first step (2026-12-21): a smaller BUDGET trains nothing.
+# On a cold H200 with --init and 128 actions per state it took ~340 s (2026-12-25): BUDGET=380 trained
+# 66 steps. Give a cold machine BUDGET >= 500, or resume on a warm one.
 if [ "${BUDGET:-530}" -lt 300 ]; then
   echo "BUDGET=${BUDGET} s is below the ~240 s the gpu preset needs before its first step; use BUDGET >= 300" >&2
   exit 2
