@@ -729,7 +729,11 @@ def _planner(
                 feature = scores["motion_features"][0, sel_dir]
                 kept = clusters = 0
             else:
-                cosine = alignment(scores["directions"][None], scores["local_translation"])  # (P, U)
+                cosine = (  # (P, U), only where the filter reads it: the host's hot path
+                    alignment(scores["directions"][None], scores["local_translation"])
+                    if cfg.min_alignment > -1.0
+                    else None
+                )
                 sel = select_action(
                     scores["confidence"],
                     scores["movability"],
