@@ -184,6 +184,15 @@ def build_parser() -> argparse.ArgumentParser:
         "With --init from a bundle without one, pass --init-partial",
     )
     ap.add_argument(
+        "--train-only",
+        default=None,
+        metavar="MODULE",
+        help="with --init, on a new run: train only this top-level module of the network (e.g. "
+        "success_head, with --success-head --init-partial); every other parameter keeps the bundle's "
+        "value exactly, so the prior anticipates as before and the data (--static-fraction, "
+        "--online-sampler) can be chosen for that module alone (TrainConfig.train_only)",
+    )
+    ap.add_argument(
         "--init-partial",
         action="store_true",
         help="with --init: every parameter of this run's network that the bundle lacks (e.g. those "
@@ -253,6 +262,9 @@ def main(argv: list[str] | None = None) -> int:
     from converters.errors import InputError
     from mjx_iad import training
 
+    if args.train_only is not None and (args.resume or not args.init):
+        print("train: error: --train-only goes with --init, on a new run", file=sys.stderr)
+        return 2
     if args.init_partial and (args.resume or not args.init):
         print("train: error: --init-partial goes with --init, on a new run", file=sys.stderr)
         return 2
@@ -303,6 +315,7 @@ def main(argv: list[str] | None = None) -> int:
             "joint_fraction": args.joint_fraction,
             "init": args.init,
             "init_partial": args.init_partial or None,
+            "train_only": args.train_only,
             "chunk": args.chunk,
         }
         from mjx_iad import tasks

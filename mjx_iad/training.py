@@ -142,6 +142,11 @@ class TrainConfig:
     # have, e.g. HeadConfig.mask = "relational", or extra blocks) keeps its fresh initialisation
     # instead of failing; the run's log names them
     init_partial: bool = False
+    # with init: the one parameter module that trains (a top-level submodule of the network, e.g.
+    # "success_head"); every other parameter keeps the bundle's value exactly, so a head added to a
+    # trained prior learns without changing what the prior already anticipates, and the data may be
+    # drawn for that head alone (e.g. more static actions). None: every parameter trains.
+    train_only: str | None = None
     online_after: int = 100  # steps of uniform actions before online sampling starts
     online_fraction: float = 0.3  # share of each state's actions chosen by the model's movability
     online_candidates: int = 32  # candidate (point, direction) pairs scored per state
@@ -186,6 +191,11 @@ class TrainConfig:
         if self.time_budget_s is not None and not self.time_budget_s > 0:
             raise ConfigError(
                 f"--time-budget must be positive (got {self.time_budget_s} s; TrainConfig.time_budget_s)"
+            )
+        if self.train_only is not None and not self.init:
+            raise ConfigError(
+                f"--train-only {self.train_only} goes with --init: it freezes every other parameter at the "
+                "bundle's values, and a fresh network's would stay random (TrainConfig.train_only)"
             )
         check_augment(self)
 
@@ -285,16 +295,53 @@ def learning_rate(cfg: TrainConfig, step, horizon, xp=jnp):
     return xp.where(step < warmup, ramp, cosine)
 
 
+def trainable_labels(params, train_only: str | None):
+    """The optimiser's label of every parameter leaf: "train", or "frozen" for a leaf outside the
+    top-level module ``train_only`` (the first key under Flax's "params" collection; all "train"
+    where ``train_only`` is None)."""
+
+    def label(path, _):
+        if train_only is None:
+            return "train"
+        names = [getattr(k, "key", None) for k in path]
+        top = names[1] if len(names) > 1 and names[0] == "params" else names[0]
+        return "train" if top == train_only else "frozen"
+
+    return jax.tree_util.tree_map_with_path(label, params)
+
+
+def check_train_only(cfg: TrainConfig, params) -> None:
+    """A :class:`ConfigError` where ``cfg.train_only`` names no top-level module of the network
+    ``params`` (naming those it has)."""
+    if cfg.train_only is None:
+        return
+    labels = jax.tree_util.tree_leaves(trainable_labels(params, cfg.train_only))
+    if "train" not in labels:
+        tree = params.get("params", params) if isinstance(params, dict) else {}
+        raise ConfigError(
+            f"--train-only {cfg.train_only}: the network has no such module; it has {sorted(tree)} "
+            "(a head the bundle lacks needs its flag, e.g. --success-head --init-partial)"
+        )
+
+
 def make_optimizer(cfg: TrainConfig) -> optax.GradientTransformation:
     """AdamW without its step size; the train step scales the direction by ``-learning_rate(cfg, step,
     horizon)`` itself (AdamW's update is ``-lr (adam + wd params)``), so the schedule can read the
-    run's horizon from the train state.
+    run's horizon from the train state. With ``cfg.train_only``, every parameter outside that module
+    gets a zero direction (no Adam moments, no weight decay), so it stays the bundle's value exactly;
+    the gradient clip then reads only the trained module's gradient.
     """
     learning_rate(cfg, 0, 1, xp=np)  # reject an unknown schedule here, not inside a trace
-    return optax.chain(
+    adamw = optax.chain(
         optax.clip_by_global_norm(cfg.grad_clip),
         optax.scale_by_adam(),
         optax.add_decayed_weights(cfg.weight_decay),
+    )
+    if cfg.train_only is None:
+        return adamw
+    return optax.multi_transform(
+        {"train": adamw, "frozen": optax.set_to_zero()},
+        lambda params: trainable_labels(params, cfg.train_only),
     )
 
 
@@ -392,6 +439,7 @@ def check_init(cfg: TrainConfig, resume: bool = False, loaded=None) -> list[str]
     task = tasks.get(cfg.task)
     model = task.network(cfg.model)
     shapes = jax.eval_shape(lambda key: task.init(model, key, cfg), jax.random.PRNGKey(cfg.seed))
+    check_train_only(cfg, shapes)
     return _match_init(
         jax.tree_util.tree_flatten_with_path(shapes)[0],
         dict(jax.tree_util.tree_flatten_with_path(loaded.params)[0]),

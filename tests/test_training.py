@@ -628,6 +628,77 @@ def test_success_head_flag_reaches_the_network_and_starts_fresh_from_a_bundle_wi
         assert "--success-head is for new motion_prior runs" in capsys.readouterr().err
 
 
+def test_train_only_moves_only_that_module_and_bad_uses_are_refused(
+    cabinet_batch, tmp_path, monkeypatch, capsys
+):
+    """--train-only success_head: after real train steps on the two-link cabinet every parameter
+    outside the head is the bundle's to the bit (no Adam step, no weight decay) while the head moves
+    and its BCE falls; refused without --init, on --resume, and (by train()'s first check, before any
+    folder is made) for a module the network does not have."""
+    import train as train_cli
+
+    cfg = MotionPriorConfig.tiny()
+    plain = _fresh_bundle(cfg, tmp_path / "plain")
+    with_head = dataclasses.replace(cfg, heads=dataclasses.replace(cfg.heads, success=True))
+    tc = training.TrainConfig(
+        model=with_head,
+        points=N,
+        states=B,
+        actions_per_state=K,
+        init=str(plain),
+        init_partial=True,
+        train_only="success_head",
+        learning_rate=1e-2,
+        warmup_steps=0,
+        schedule="constant",
+        weight_decay=0.1,  # large, so that a decayed frozen weight would show
+    )
+    model = MotionPrior(with_head)
+    tx = training.make_optimizer(tc)
+    state, fresh = training.initial_parameters(training.init_state(model, tx, tc), tx, tc)
+    assert fresh and all("success_head" in name for name in fresh)
+    before = jax.device_get(state.params)
+    step = jax.jit(training.make_train_step(model, tx, tc), donate_argnums=(0,))
+    batch = jax.tree_util.tree_map(jnp.asarray, cabinet_batch)
+    bce = []
+    for _ in range(20):
+        state, metrics = step(state, batch)
+        bce.append(float(metrics["success_bce"]))
+    after = jax.device_get(state.params)
+    for module in before:
+        moved = [
+            not np.array_equal(a, b)
+            for a, b in zip(
+                jax.tree_util.tree_leaves(before[module]),
+                jax.tree_util.tree_leaves(after[module]),
+                strict=True,
+            )
+        ]
+        assert all(moved) if module == "success_head" else not any(moved), module
+    assert bce[-1] < bce[0], bce
+    assert training.check_init(tc) == fresh  # the module exists: accepted
+
+    # Refusals: the config without --init, the CLI on --resume or without --init, and a module the
+    # network lacks (train()'s check, exit 2, no run folder).
+    with pytest.raises(training.ConfigError, match="--train-only success_head goes with --init"):
+        training.TrainConfig(train_only="success_head")
+    seen = _stop_train(monkeypatch)
+    out = str(tmp_path / "run")
+    argv = ["--init", str(plain), "--success-head", "--init-partial", "--train-only", "success_head"]
+    assert train_cli.main([*argv, "--preset", "cpu", "--out", out]) == 1
+    assert seen["cfg"].train_only == "success_head"
+    capsys.readouterr()
+    for bad in (["--train-only", "success_head"], ["--init", str(plain), "--train-only", "x", "--resume"]):
+        assert train_cli.main([*bad, "--out", out]) == 2
+        assert "--train-only goes with --init, on a new run" in capsys.readouterr().err
+    monkeypatch.undo()
+    refused = tmp_path / "refused"
+    assert train_cli.main(["--init", str(plain), "--train-only", "success_head", "--out", str(refused)]) == 2
+    err = capsys.readouterr().err
+    assert "--train-only success_head: the network has no such module" in err and "mask_head" in err
+    assert not refused.exists()
+
+
 def test_moving_weight_flag_reaches_the_loss_and_bad_uses_are_refused(tmp_path, monkeypatch):
     import train as train_cli
 
