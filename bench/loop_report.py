@@ -28,6 +28,12 @@ predicted parts are the ground-truth parts) and prints, per run folder given:
 - **unexamined** ground-truth parts, by cause: hidden in S_0, swallowed by a mask mapped elsewhere (the
   part memory then marks them examined), or unreached (runs from the seventeenth session on, which
   record each mask's points per link);
+- **action signals**: how well each of the prior's per-action numbers that the plan filters or
+  samples on (its confidence, Omega, and the success head's probability where the prior has one)
+  separates the chosen actions that held a movable part from the rest, and those that moved their
+  point more than 1 cm (the engine's success) from the rest: AUROC (scikit-learn) over all actions
+  and over the predicted parts' first actions. Near 50 the plan cannot use the number to choose
+  where to pull;
 - the same AUROC with the predicted parts mapped by the body their actions held (``evaluate.py
   --part-map held``), recomputed from the recorded actions without rerunning;
 - an **anticipation-free reference** on the same actions and observations: each examined part
@@ -315,6 +321,44 @@ def outcome_by_place(results: list[dict]) -> dict:
     return out
 
 
+ACTION_SIGNALS = ("confidence", "movability", "success_probability")  # keys of the action records
+
+
+def action_signals(results: list[dict]) -> dict:
+    """{signal: {"held": AUROC, "held_first": .., "moved": .., "moved_first": .., "actions": n}} in
+    percent, for each of ``ACTION_SIGNALS`` that the run's planned actions record: how well it
+    ranks the actions that held a movable part ("held") and those that moved their point (the
+    engine's success, "moved") above the rest; "_first" over the predicted parts' first actions. NaN
+    where one class is missing."""
+    from sklearn.metrics import roc_auc_score
+
+    parts = [acts for res in results for acts in actions_by_part(res)]
+    every = [a for acts in parts for a in acts]
+    first = [acts[0] for acts in parts if acts]
+
+    def auroc(actions, key, label):
+        y = [label(a) for a in actions]
+        if len(set(y)) < 2:
+            return float("nan")
+        return 100.0 * float(roc_auc_score(y, [a[key] for a in actions]))
+
+    out = {}
+    for key in ACTION_SIGNALS:
+        planned = [a for a in every if a.get(key) is not None]  # probes and old records carry none
+        if len({a[key] for a in planned}) < 2:  # none, or constant (a prior without a success head: 1)
+            continue
+        firsts = [a for a in first if a.get(key) is not None]
+        row = {"actions": len(planned)}
+        for name, label in (
+            ("held", lambda a: surface(a) == "part"),
+            ("moved", lambda a: bool(a["success"])),
+        ):
+            row[name] = auroc(planned, key, label)
+            row[f"{name}_first"] = auroc(firsts, key, label)
+        out[key] = row
+    return out
+
+
 def report(results: list[dict]) -> dict:
     """Coverage, action outcomes, travel and AUROC (both mappings) of one run's results."""
     actions = [a for res in results for a in res["actions"]]
@@ -360,6 +404,7 @@ def report(results: list[dict]) -> dict:
         "held_moved": sum(a["success"] for a in held) / max(len(held), 1),
         "unmeasured": measured.count(False) / len(measured) if measured else None,
         "by_place": outcome_by_place(results),
+        "action_signals": action_signals(results),
         "predicted_parts": len(steps),
         "predicted_parts_static": sum(p["link"] is None for res in results for p in res["predicted_parts"]),
         "steps_per_part": median(steps),
@@ -417,6 +462,14 @@ def _print(run: str, r: dict) -> None:
             for name, v in r["by_place"].items()
         )
     )
+    if r["action_signals"]:
+        print(
+            "  action signals, AUROC (all / first actions) for holding a movable part; for moving p: "
+            + "; ".join(
+                f"{key} {v['held']:.1f} / {v['held_first']:.1f}; {v['moved']:.1f} / {v['moved_first']:.1f}"
+                for key, v in r["action_signals"].items()
+            )
+        )
     tn, ta = r["travel_normal"], r["travel_anomalous"]
     print(
         f"  centroid travel (median, m): normal anticipated {tn['anticipated']:.3f} / observed "

@@ -363,6 +363,21 @@ def test_ours_wiring_with_a_random_prior(cabinet_bench, tmp_path, state_update, 
     assert places["first"]["void"] == pytest.approx(np.mean([a["void"] for a in first]))
     for v in places.values():
         assert v["void"] + v["static"] + v["part"] == pytest.approx(1.0)
+    # Action signals: the AUROC of the confidence for holding a movable part is the Mann-Whitney U
+    # (scipy) over the planned actions; this prior has no success head (its records say 1 throughout).
+    from scipy.stats import mannwhitneyu
+
+    signals = rep["action_signals"]
+    assert "success_probability" not in signals and {"confidence", "movability"} <= set(signals)
+    planned = [a for r in results for a in r["actions"] if a.get("confidence") is not None]
+    held = np.array([loop_report.surface(a) == "part" for a in planned])
+    confidence = np.array([a["confidence"] for a in planned])
+    assert signals["confidence"]["actions"] == len(planned)
+    if 0 < held.sum() < len(held):
+        u = mannwhitneyu(confidence[held], confidence[~held]).statistic
+        assert signals["confidence"]["held"] == pytest.approx(100 * u / (held.sum() * (~held).sum()))
+    else:
+        assert np.isnan(signals["confidence"]["held"])
     for split, a in rep["auroc"].items():
         want = summary["auroc"].get(split)
         if want is not None and np.isfinite(a["mean"]):
