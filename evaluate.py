@@ -204,6 +204,14 @@ def _parser() -> argparse.ArgumentParser:
         "--success-head (0 = off, the paper's loop; in [0, 1); default AnticipationConfig.min_success)",
     )
     ap.add_argument(
+        "--success-weight",
+        action="store_true",
+        default=None,
+        help="draw each action from exp(Omega / T) * P(success) instead of the paper's exp(Omega / T) "
+        "(Eq. 8): the expected movability, with P(success) the prior's success head; needs a prior "
+        "trained with train.py --success-head (default off: AnticipationConfig.success_weight)",
+    )
+    ap.add_argument(
         "--end-state-rule",
         choices=("token", "hazard", "observed"),
         default=None,
@@ -419,6 +427,7 @@ def main(argv: list[str] | None = None) -> int:
             "min_movability",
             "min_alignment",
             "min_success",
+            "success_weight",
             "end_state_rule",
             "part_memory",
             "mask_rule",

@@ -84,6 +84,10 @@ class AnticipationConfig:
     # ... and those whose success probability (the prior's success head, HeadConfig.success: that the
     # action moves p more than 1 cm) is below this (0 = off, the paper; > 0 needs a prior with the head)
     min_success: float = 0.0
+    # Draw the action from exp(Omega / T) * P(success) instead of Eq. 8's exp(Omega / T): the expected
+    # movability, where P(success) is the success head's (Where2Act's actionability times the motion);
+    # False = the paper's draw; True needs a prior with the head
+    success_weight: bool = False
     dbscan_eps: float = 0.3  # in the motion-feature space (two gated unit vectors)
     dbscan_min_samples: int = 10  # at least; see dbscan_min_fraction
     dbscan_min_fraction: float = 0.005  # min_samples = max(dbscan_min_samples, fraction * points clustered)
@@ -335,16 +339,30 @@ def passes_filters(
     return keep
 
 
-def softmax_probabilities(omega: np.ndarray, temperature: float) -> np.ndarray:
-    """Eq. 8: exp(Omega / T) normalised (stable: the maximum is subtracted first)."""
-    z = (omega - omega.max()) / temperature
-    e = np.exp(z)
+SUCCESS_FLOOR = 1e-6  # the least success probability the weighted draw reads (log of 0 is -inf)
+
+
+def softmax_probabilities(
+    omega: np.ndarray, temperature: float, weight: np.ndarray | None = None
+) -> np.ndarray:
+    """Eq. 8: exp(Omega / T) normalised (stable: the maximum is subtracted first); with ``weight``
+    (same shape, in (0, 1]: e.g. success probabilities) exp(Omega / T) * weight normalised."""
+    z = omega / temperature
+    if weight is not None:
+        z = z + np.log(np.maximum(weight, SUCCESS_FLOOR))
+    e = np.exp(z - z.max())
     return e / e.sum()
 
 
-def sample_softmax(omega: np.ndarray, temperature: float, rng: np.random.Generator, size: int | None = None):
-    """Index (or ``size`` indices) drawn with the probabilities of Eq. 8."""
-    return rng.choice(len(omega), size=size, p=softmax_probabilities(omega, temperature))
+def sample_softmax(
+    omega: np.ndarray,
+    temperature: float,
+    rng: np.random.Generator,
+    size: int | None = None,
+    weight: np.ndarray | None = None,
+):
+    """Index (or ``size`` indices) drawn with the probabilities of Eq. 8 (times ``weight``, if given)."""
+    return rng.choice(len(omega), size=size, p=softmax_probabilities(omega, temperature, weight))
 
 
 @dataclass
@@ -375,7 +393,7 @@ def select_action(
     ``reference`` (6,): the motion feature the next motion must agree with (the previous step's, or its
     opposite for the reversal phase); None at a part's first step. ``cosine`` (P, U): cos(u, t_L) of
     the candidates, for ``cfg.min_alignment``; ``success`` (P, U): their success probabilities, for
-    ``cfg.min_success``. Returns None when nothing is left.
+    ``cfg.min_success`` and ``cfg.success_weight``. Returns None when nothing is left.
     """
     shape = confidence.shape
     conf, om, feat = confidence.reshape(-1), omega.reshape(-1), features.reshape(-1, features.shape[-1])
@@ -400,7 +418,8 @@ def select_action(
     if not keep.any():
         return None
     idx = passed[keep]
-    k = int(sample_softmax(om[idx], cfg.temperature, rng))
+    weight = succ[idx] if (cfg.success_weight and succ is not None) else None
+    k = int(sample_softmax(om[idx], cfg.temperature, rng, weight=weight))
     flat = int(idx[k])
     slot, direction = np.unravel_index(flat, shape)
     return Selection(
@@ -504,15 +523,16 @@ class Prior:
         path: Path | None = None,
     ):
         heads_cfg = getattr(getattr(model, "config", None), "heads", None)
-        if cfg.min_success > 0 and not getattr(heads_cfg, "success", False):
+        if (cfg.min_success > 0 or cfg.success_weight) and not getattr(heads_cfg, "success", False):
             from converters.errors import InputError
 
+            what = f"min_success {cfg.min_success}" if cfg.min_success > 0 else "success_weight"
             raise InputError(
                 path,
                 None,
-                f"min_success {cfg.min_success} reads the prior's success head, and this prior has none",
+                f"{what} reads the prior's success head, and this prior has none",
                 "train one with train.py --success-head (e.g. --init BUNDLE --init-partial), or use "
-                "--min-success 0",
+                "--min-success 0 without --success-weight",
             )
         self.model, self.params, self.num_points, self.cfg = model, params, num_points, cfg
         self.engine_config, self.path = engine_config, path

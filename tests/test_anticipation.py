@@ -254,6 +254,34 @@ def test_softmax_sampling_follows_eq8():
         assert (sel.point_slot, sel.direction) == np.unravel_index(k, (p, u))
 
 
+def test_success_weight_draws_from_omega_times_the_success_probability():
+    """--success-weight: probabilities exp(Omega / T) * P(success) normalised, computed directly;
+    select_action then draws with them (the same seed gives the same index), and off it ignores them."""
+    rng = np.random.default_rng(6)
+    omega = rng.uniform(0.0, 1.0, size=30) + 0.05
+    success = rng.uniform(0.0, 1.0, size=30)
+    success[3] = 0.0  # read as SUCCESS_FLOOR: a probability, never exactly 0
+    want = np.exp(omega / 0.3) * np.maximum(success, anticipation.SUCCESS_FLOOR)
+    want /= want.sum()
+    np.testing.assert_allclose(anticipation.softmax_probabilities(omega, 0.3, success), want, rtol=1e-10)
+    p, u = 6, 5
+    feats = np.tile(np.r_[0, 0, 1.0, 1, 0, 0], (p, u, 1)) + rng.normal(size=(p, u, 6)) * 0.01
+    weighted = AnticipationConfig(dbscan_min_samples=3, success_weight=True)
+    plain = AnticipationConfig(dbscan_min_samples=3)
+    for seed in range(20):
+        args = (np.ones((p, u)), omega.reshape(p, u), feats, None)
+        sel = anticipation.select_action(
+            *args, weighted, np.random.default_rng(seed), None, success.reshape(p, u)
+        )
+        k = anticipation.sample_softmax(omega, 0.3, np.random.default_rng(seed), weight=success)
+        assert (sel.point_slot, sel.direction) == np.unravel_index(k, (p, u))
+        off = anticipation.select_action(
+            *args, plain, np.random.default_rng(seed), None, success.reshape(p, u)
+        )
+        k = anticipation.sample_softmax(omega, 0.3, np.random.default_rng(seed))
+        assert (off.point_slot, off.direction) == np.unravel_index(k, (p, u))
+
+
 def test_part_memory_update():
     mem = anticipation.PartMemory(10)
     mem.start_part()
@@ -415,11 +443,10 @@ def test_score_draws_candidates_in_the_region_and_matches_the_model(random_prior
     np.testing.assert_allclose(np.asarray(one.transform)[0], np.asarray(s.transform)[0], rtol=1e-4, atol=1e-4)
 
 
-def test_a_success_floor_is_refused_for_a_prior_without_the_head(random_prior):
+@pytest.mark.parametrize("change", [{"min_success": 0.5}, {"success_weight": True}])
+def test_a_success_floor_or_weight_is_refused_for_a_prior_without_the_head(random_prior, change):
     with pytest.raises(InputError, match="success head"):
-        anticipation.Prior(
-            random_prior.model, random_prior.params, N, dataclasses.replace(SMALL, min_success=0.5)
-        )
+        anticipation.Prior(random_prior.model, random_prior.params, N, dataclasses.replace(SMALL, **change))
 
 
 def test_advance_moves_the_predicted_mask(random_prior):
