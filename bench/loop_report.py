@@ -31,7 +31,7 @@ predicted parts are the ground-truth parts) and prints, per run folder given:
 - **action signals**: how well each of the prior's per-action numbers that the plan filters or
   samples on (its confidence, Omega, and the success head's probability where the prior has one)
   separates the chosen actions that held a movable part from the rest, and those that moved their
-  point more than 1 cm (the engine's success) from the rest: AUROC (scikit-learn) over all actions
+  point more than 1 cm (the engine's success) from the rest: AUROC (``scoring.auroc``) over all actions
   and over the predicted parts' first actions. Near 50 the plan cannot use the number to choose
   where to pull;
 - the same AUROC with the predicted parts mapped by the body their actions held (``evaluate.py
@@ -330,17 +330,14 @@ def action_signals(results: list[dict]) -> dict:
     ranks the actions that held a movable part ("held") and those that moved their point (the
     engine's success, "moved") above the rest; "_first" over the predicted parts' first actions. NaN
     where one class is missing."""
-    from sklearn.metrics import roc_auc_score
+    from mjx_iad import scoring
 
     parts = [acts for res in results for acts in actions_by_part(res)]
     every = [a for acts in parts for a in acts]
     first = [acts[0] for acts in parts if acts]
 
-    def auroc(actions, key, label):
-        y = [label(a) for a in actions]
-        if len(set(y)) < 2:
-            return float("nan")
-        return 100.0 * float(roc_auc_score(y, [a[key] for a in actions]))
+    def auroc(actions, key, label):  # NaN (scoring.auroc's warning) where one class is missing
+        return 100.0 * scoring.auroc([label(a) for a in actions], [a[key] for a in actions])
 
     out = {}
     for key in ACTION_SIGNALS:

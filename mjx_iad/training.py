@@ -295,31 +295,20 @@ def learning_rate(cfg: TrainConfig, step, horizon, xp=jnp):
     return xp.where(step < warmup, ramp, cosine)
 
 
-def trainable_labels(params, train_only: str | None):
-    """The optimiser's label of every parameter leaf: "train", or "frozen" for a leaf outside the
-    top-level module ``train_only`` (the first key under Flax's "params" collection; all "train"
-    where ``train_only`` is None)."""
-
-    def label(path, _):
-        if train_only is None:
-            return "train"
-        names = [getattr(k, "key", None) for k in path]
-        top = names[1] if len(names) > 1 and names[0] == "params" else names[0]
-        return "train" if top == train_only else "frozen"
-
-    return jax.tree_util.tree_map_with_path(label, params)
+def trainable_labels(params, train_only: str):
+    """The optimiser's label of every parameter leaf: "train" inside the top-level module
+    ``train_only`` (the first key of the task's parameter tree, e.g. "success_head"), else "frozen"."""
+    return jax.tree_util.tree_map_with_path(
+        lambda path, _: "train" if path[0].key == train_only else "frozen", params
+    )
 
 
 def check_train_only(cfg: TrainConfig, params) -> None:
     """A :class:`ConfigError` where ``cfg.train_only`` names no top-level module of the network
     ``params`` (naming those it has)."""
-    if cfg.train_only is None:
-        return
-    labels = jax.tree_util.tree_leaves(trainable_labels(params, cfg.train_only))
-    if "train" not in labels:
-        tree = params.get("params", params) if isinstance(params, dict) else {}
+    if cfg.train_only is not None and cfg.train_only not in params:
         raise ConfigError(
-            f"--train-only {cfg.train_only}: the network has no such module; it has {sorted(tree)} "
+            f"--train-only {cfg.train_only}: the network has no such module; it has {sorted(params)} "
             "(a head the bundle lacks needs its flag, e.g. --success-head --init-partial)"
         )
 
